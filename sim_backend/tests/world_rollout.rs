@@ -236,6 +236,100 @@ fn robot_pushes_the_ball_and_it_stays_on_the_table() {
 }
 
 #[test]
+fn moving_obstacles_match_the_reference_on_all_scenes() {
+    // Every obstacle of every scene (spheres, boxes, capsules, planes) predicted to move.
+    for name in [
+        "offline_wall",
+        "collision_avoidance",
+        "push",
+        "moving_obstacle",
+    ] {
+        let sc = scene(name);
+        let mut wm = WorldModel::new(&sc);
+        let mut rng = Rng(29);
+        for i in 0..wm.n_obstacles() {
+            let v = DVec3::new(rng.f() - 0.5, rng.f() - 0.5, rng.f() - 0.5) * 0.8;
+            assert!(wm.set_obstacle_motion(i, v, 0.03, 0.1));
+            assert_eq!(wm.obstacle_velocity(i), Some(v));
+        }
+        let (mut close, mut neg) = (0, 0);
+        for i in 0..40 {
+            let (spread, q0) = if i % 2 == 0 {
+                (0.6, sc.start_q.clone())
+            } else {
+                (std::f64::consts::PI, vec![0.0; 6])
+            };
+            let q = random_block(&mut rng, &q0, 8, spread, 0.8);
+            let (c, n) = compare(&wm, &q, name);
+            close += c;
+            neg += n;
+        }
+        assert!(
+            close > 50 && neg > 5,
+            "{name}: exercise near and penetrating pairs ({close} near, {neg} negative)"
+        );
+    }
+}
+
+#[test]
+fn an_approaching_obstacle_closes_in_along_the_rollout() {
+    let sc = scene("moving_obstacle");
+    let mut wm = WorldModel::new(&sc);
+    let idx = wm.obstacle_by_mocap("obstacle").unwrap();
+    let steps = 8;
+    let mut q = QBlock::new(steps, 6);
+    q.fill(&sc.start_q);
+    let mut out = RolloutBlock::new(&wm, steps);
+    let tcp = sc.robot.fk(&sc.start_q).tcp_position;
+    let gripper = wm
+        .pairs()
+        .iter()
+        .position(|p| matches!(p.kind, PairKind::RobotObstacle { obstacle, capsule } if obstacle == idx && sc.robot.capsules()[capsule].name == "gripper"))
+        .unwrap();
+    // 0.2 m from the TCP along +x, coming at 0.2 m/s: the arm at rest sees the distance shrink step by step.
+    let at = Iso::from_pos_quat(tcp + DVec3::new(0.2, 0.0, 0.0), DQuat::IDENTITY);
+    assert!(wm.set_obstacle_pose(idx, &at));
+    wm.rollout(&q, &mut out);
+    let static_d: Vec<f32> = (0..steps).map(|s| out.dist(s, gripper)[0]).collect();
+    assert!(static_d.windows(2).all(|w| w[0] == w[1]), "{static_d:?}");
+    // Where the sphere will be at each step, placed there statically: the nearest point of its path.
+    let ahead: Vec<f32> = (0..steps)
+        .map(|s| {
+            let p = tcp + DVec3::new(0.2 - 0.2 * (0.1 + 0.1 * s as f64), 0.0, 0.0);
+            wm.set_obstacle_pose(idx, &Iso::from_pos_quat(p, DQuat::IDENTITY));
+            wm.rollout(&q, &mut out);
+            out.dist(0, gripper)[0]
+        })
+        .collect();
+    wm.set_obstacle_pose(idx, &at);
+    assert!(wm.set_obstacle_motion(idx, DVec3::new(-0.2, 0.0, 0.0), 0.1, 0.1));
+    wm.rollout(&q, &mut out);
+    let moving: Vec<f32> = (0..steps).map(|s| out.dist(s, gripper)[0]).collect();
+    for s in 0..steps {
+        assert!(
+            (moving[s] - ahead[s]).abs() < 1e-5,
+            "step {s}: {moving:?} vs {ahead:?}"
+        );
+    }
+    assert!(moving.windows(2).all(|w| w[1] <= w[0]), "{moving:?}");
+    assert!(moving[steps - 1] < 0.0 && moving[0] > 0.0, "{moving:?}");
+    // Moving away: the current position stays occupied.
+    assert!(wm.set_obstacle_motion(idx, DVec3::new(0.2, 0.0, 0.0), 0.1, 0.1));
+    wm.rollout(&q, &mut out);
+    for s in 0..steps {
+        assert_eq!(out.dist(s, gripper)[0], static_d[s], "step {s}");
+    }
+    // Bad motions are refused and change nothing; clearing makes it static again.
+    assert!(!wm.set_obstacle_motion(idx, DVec3::new(f64::NAN, 0.0, 0.0), 0.1, 0.1));
+    assert!(!wm.set_obstacle_motion(idx, DVec3::X, -1.0, 0.1));
+    assert!(!wm.set_obstacle_motion(99, DVec3::X, 0.1, 0.1));
+    assert!(wm.clear_obstacle_motion(idx));
+    assert_eq!(wm.obstacle_velocity(idx), Some(DVec3::ZERO));
+    wm.rollout(&q, &mut out);
+    assert_eq!(out.dist(steps - 1, gripper)[0], static_d[steps - 1]);
+}
+
+#[test]
 fn live_updates_move_and_inflate_obstacles() {
     let sc = scene("moving_obstacle");
     let mut wm = WorldModel::new(&sc);

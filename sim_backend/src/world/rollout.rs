@@ -113,6 +113,8 @@ pub struct RolloutBlock {
     frames: Vec<Frame>,
     caps: Vec<(V3, V3)>,
     push_state: Vec<V3>,
+    /// Obstacles in kernel form at the current step.
+    obs: Vec<ObsK>,
 }
 
 impl RolloutBlock {
@@ -136,6 +138,7 @@ impl RolloutBlock {
             ],
             caps: vec![(z, z); wm.caps.len()],
             push_state: vec![z; wm.pushables.len()],
+            obs: wm.obstacles.iter().map(|o| o.k).collect(),
         }
     }
     /// Steps.
@@ -238,6 +241,57 @@ struct ObsState {
     pose: Iso,
     valid: bool,
     k: ObsK,
+    motion: Option<ObsMotion>,
+}
+
+/// A predicted constant-velocity motion of an obstacle over the rollout: at step `s` the obstacle may be anywhere
+/// between its pose and its pose translated by `v·(t_first + s·dt)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct ObsMotion {
+    v: DVec3,
+    t_first: f64,
+    dt: f64,
+}
+
+impl ObsMotion {
+    fn displacement(&self, step: usize) -> DVec3 {
+        self.v * (self.t_first + step as f64 * self.dt)
+    }
+}
+
+/// Kernel form of an obstacle swept by `delta` (f32): a sphere becomes the capsule of its path (exact); a box or a
+/// capsule is moved by half the sweep and inflated by half its length (a superset of the swept volume); a plane's
+/// half-space grows by the sweep's component along its normal (exact).
+fn swept(k: ObsK, delta: [f32; 3]) -> ObsK {
+    let len = (delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]).sqrt();
+    let half = delta.map(|d| 0.5 * d);
+    let add = |a: [f32; 3], b: [f32; 3]| [a[0] + b[0], a[1] + b[1], a[2] + b[2]];
+    match k {
+        ObsK::Sphere { c, r } => ObsK::Capsule {
+            a: c,
+            b: add(c, delta),
+            r,
+        },
+        ObsK::Box { c, rt, h, inflate } => ObsK::Box {
+            c: add(c, half),
+            rt,
+            h,
+            inflate: inflate + 0.5 * len,
+        },
+        ObsK::Capsule { a, b, r } => ObsK::Capsule {
+            a: add(a, half),
+            b: add(b, half),
+            r: r + 0.5 * len,
+        },
+        ObsK::Plane { n, d, inflate } => {
+            let along = n[0] * delta[0] + n[1] * delta[1] + n[2] * delta[2];
+            ObsK::Plane {
+                n,
+                d: d + along.max(0.0),
+                inflate,
+            }
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -359,6 +413,7 @@ impl WorldModel {
                     c: [0.0; 3],
                     r: 0.0,
                 },
+                motion: None,
             };
             s.k = wm.kernel_obstacle(&s);
             wm.obstacles.push(s);
@@ -523,6 +578,40 @@ impl WorldModel {
         true
     }
 
+    /// Predicts obstacle `idx` to move at constant velocity `v` (m/s) over the next rollouts: rollout step `s`
+    /// (grid point `s`, t = t_first + s·dt seconds after the obstacle's pose was measured) sees the volume the
+    /// obstacle sweeps from its pose to its pose moved by `v·(t_first + s·dt)`. So the current position stays
+    /// occupied (a wrong velocity can only make the model more cautious), and the barrier sees an approaching
+    /// obstacle before it arrives. `v = 0` (or [`WorldModel::clear_obstacle_motion`]) is a static obstacle.
+    /// Returns false (and changes nothing) for an unknown index or non-finite or negative times.
+    pub fn set_obstacle_motion(&mut self, idx: usize, v: DVec3, t_first: f64, dt: f64) -> bool {
+        let ok =
+            v.is_finite() && t_first.is_finite() && dt.is_finite() && t_first >= 0.0 && dt >= 0.0;
+        if idx >= self.obstacles.len() || !ok {
+            return false;
+        }
+        self.obstacles[idx].motion = (v != DVec3::ZERO).then_some(ObsMotion { v, t_first, dt });
+        true
+    }
+
+    /// Makes obstacle `idx` static again.
+    pub fn clear_obstacle_motion(&mut self, idx: usize) -> bool {
+        match self.obstacles.get_mut(idx) {
+            Some(o) => {
+                o.motion = None;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// The predicted velocity of obstacle `idx` (m/s), zero when static.
+    pub fn obstacle_velocity(&self, idx: usize) -> Option<DVec3> {
+        self.obstacles
+            .get(idx)
+            .map(|o| o.motion.map_or(DVec3::ZERO, |m| m.v))
+    }
+
     /// Sets the position pushable `idx` starts from in the next rollouts, m.
     pub fn set_pushable(&mut self, idx: usize, position: DVec3) -> bool {
         if idx >= self.pushables.len() || !position.is_finite() {
@@ -553,7 +642,8 @@ impl WorldModel {
         assert!(
             out.n_pairs == self.pairs.len()
                 && out.n_push == self.pushables.len()
-                && out.caps.len() == self.caps.len(),
+                && out.caps.len() == self.caps.len()
+                && out.obs.len() == self.obstacles.len(),
             "RolloutBlock was made for another world model"
         );
     }
@@ -621,8 +711,9 @@ impl WorldModel {
                     let d = match pair.kind {
                         PairKind::RobotObstacle { capsule, obstacle } => {
                             let o = &self.obstacles[obstacle];
-                            geometry::capsule_shape(&k.capsules[capsule], &o.shape, &o.pose)
-                                - self.inflation(o)
+                            let cap = &k.capsules[capsule];
+                            let delta = o.motion.map_or(DVec3::ZERO, |m| m.displacement(s));
+                            reference_obstacle_distance(cap, o, delta) - self.inflation(o)
                         }
                         PairKind::RobotPushable { capsule, pushable } => geometry::capsule_sphere(
                             &k.capsules[capsule],
@@ -636,6 +727,35 @@ impl WorldModel {
                     out.dist[s * self.pairs.len() + pi].0[lane] = d.min(margin) as f32;
                 }
             }
+        }
+    }
+}
+
+/// Distance (f64) from a robot capsule to an obstacle swept by `delta`, before inflation: the same volumes as
+/// [`swept`].
+fn reference_obstacle_distance(cap: &WorldCapsule, o: &ObsState, delta: DVec3) -> f64 {
+    if delta == DVec3::ZERO {
+        return geometry::capsule_shape(cap, &o.shape, &o.pose);
+    }
+    match o.shape {
+        Shape::Sphere { radius } => geometry::capsule_capsule(
+            cap,
+            &WorldCapsule {
+                a: o.pose.pos,
+                b: o.pose.pos + delta,
+                radius,
+            },
+        ),
+        Shape::Plane => {
+            let n = o.pose.rot.z_axis;
+            let mut pose = o.pose;
+            pose.pos += n * n.dot(delta).max(0.0);
+            geometry::capsule_shape(cap, &o.shape, &pose)
+        }
+        _ => {
+            let mut pose = o.pose;
+            pose.pos += 0.5 * delta;
+            geometry::capsule_shape(cap, &o.shape, &pose) - 0.5 * delta.length()
         }
     }
 }
@@ -853,6 +973,7 @@ fn rollout_impl(wm: &WorldModel, q: &QBlock, out: &mut RolloutBlock) {
         frames,
         caps,
         push_state,
+        obs,
         ..
     } = out;
     for (st, p) in push_state.iter_mut().zip(&wm.pushables) {
@@ -929,6 +1050,14 @@ fn rollout_impl(wm: &WorldModel, q: &QBlock, out: &mut RolloutBlock) {
             push[s * n_push + pi] = c;
         }
 
+        // obstacles at this step (swept along their predicted motion)
+        for (slot, o) in obs.iter_mut().zip(&wm.obstacles) {
+            *slot = match o.motion {
+                None => o.k,
+                Some(m) => swept(o.k, v_f32(m.displacement(s))),
+            };
+        }
+
         // distances
         let row = &mut dist[s * n_pairs..(s + 1) * n_pairs];
         for (slot, pair) in row.iter_mut().zip(&wm.pairs) {
@@ -936,7 +1065,7 @@ fn rollout_impl(wm: &WorldModel, q: &QBlock, out: &mut RolloutBlock) {
                 PairKind::RobotObstacle { capsule, obstacle } => {
                     let (a, b) = caps[capsule];
                     let cr = wm.caps[capsule].r;
-                    match wm.obstacles[obstacle].k {
+                    match obs[obstacle] {
                         ObsK::Sphere { c, r } => point_seg(V3::splat(c), a, b).0 - (cr + r),
                         ObsK::Box { c, rt, h, inflate } => {
                             seg_box(a, b, c, &rt, h) - (cr + inflate)
