@@ -272,6 +272,39 @@ fn moving_obstacles_match_the_reference_on_all_scenes() {
 }
 
 #[test]
+fn padding_keeps_obstacles_that_much_further_away() {
+    let sc = scene("collision_avoidance");
+    let mut padded = sc.clone();
+    padded.collision.padding = 0.02;
+    let (plain, pad) = (WorldModel::new(&sc), WorldModel::new(&padded));
+    let mut rng = Rng(5);
+    let q = random_block(&mut rng, &sc.start_q, 8, 0.6, 0.8);
+    compare(&pad, &q, "padded");
+    let (mut a, mut b) = (RolloutBlock::new(&plain, 8), RolloutBlock::new(&pad, 8));
+    plain.rollout(&q, &mut a);
+    pad.rollout(&q, &mut b);
+    let mut checked = 0;
+    for (p, info) in plain.pairs().iter().enumerate() {
+        for s in 0..8 {
+            for l in 0..LANES {
+                let (d0, d1) = (a.dist(s, p)[l], b.dist(s, p)[l]);
+                match info.kind {
+                    PairKind::RobotObstacle { .. } if d0 < 0.09 => {
+                        assert!((d0 - 0.02 - d1).abs() < 1e-5, "pair {p}: {d0} -> {d1}");
+                        checked += 1;
+                    }
+                    PairKind::SelfCollision { .. } => {
+                        assert_eq!(d0, d1, "self pairs are not padded")
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+    assert!(checked > 20, "{checked}");
+}
+
+#[test]
 fn an_approaching_obstacle_closes_in_along_the_rollout() {
     let sc = scene("moving_obstacle");
     let mut wm = WorldModel::new(&sc);

@@ -341,6 +341,7 @@ pub struct WorldModel {
     n_push_pairs: usize,
     margin: f32,
     invalid_inflation: f64,
+    padding: f64,
     isa: Isa,
 }
 
@@ -402,6 +403,7 @@ impl WorldModel {
             n_push_pairs: 0,
             margin: collision.margin as f32,
             invalid_inflation: collision.invalid_inflation,
+            padding: collision.padding,
             isa: detect_isa(),
         };
         for o in obstacles {
@@ -477,7 +479,7 @@ impl WorldModel {
     }
 
     fn inflation(&self, s: &ObsState) -> f64 {
-        if s.valid { 0.0 } else { self.invalid_inflation }
+        self.padding + if s.valid { 0.0 } else { self.invalid_inflation }
     }
 
     fn kernel_obstacle(&self, s: &ObsState) -> ObsK {

@@ -110,6 +110,8 @@ struct CollisionFile {
     margin: f64,
     #[serde(default = "default_inflation")]
     invalid_inflation: f64,
+    #[serde(default)]
+    padding: f64,
 }
 
 fn default_margin() -> f64 {
@@ -315,6 +317,9 @@ pub struct CollisionConfig {
     pub margin: f64,
     /// An obstacle whose mocap body is invalid is inflated by this much, m.
     pub invalid_inflation: f64,
+    /// Safety distance: every obstacle is inflated by this much in the planner's world model, so the collision
+    /// cost keeps the arm this far from the measured geometry, m (0 = none).
+    pub padding: f64,
 }
 
 /// A pose target for the TCP.
@@ -597,6 +602,7 @@ impl Scene {
         let c = f.collision.unwrap_or(CollisionFile {
             margin: default_margin(),
             invalid_inflation: default_inflation(),
+            padding: 0.0,
         });
         let collision = CollisionConfig {
             margin: v.range("collision.margin", c.margin, 1e-3, 10.0)?,
@@ -606,6 +612,7 @@ impl Scene {
                 0.0,
                 10.0,
             )?,
+            padding: v.range("collision.padding", c.padding, 0.0, 0.5)?,
         };
 
         // obstacles
