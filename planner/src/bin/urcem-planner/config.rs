@@ -34,6 +34,29 @@ pub struct PlannerConfig {
     /// Steps of the published segment (2..=64); the plan's polynomial is resampled on this grid.
     #[serde(default = "default_segment_points")]
     pub segment_points: usize,
+    /// Predict mocap obstacles to keep moving at their measured velocity over the horizon (the world model sweeps
+    /// them along it); false holds every obstacle at its last pose.
+    #[serde(default = "default_true")]
+    pub predict_obstacles: bool,
+    /// Time constant of the obstacle velocity filter, ms (1..=1000).
+    #[serde(default = "default_velocity_tau_ms")]
+    pub obstacle_velocity_tau_ms: f64,
+    /// Obstacle speeds below this are noise and treated as standing still, m/s (0..=1).
+    #[serde(default = "default_speed_deadband")]
+    pub obstacle_speed_deadband: f64,
+    /// Obstacle speeds are clamped to this, m/s (0.1..=10).
+    #[serde(default = "default_speed_max")]
+    pub obstacle_speed_max: f64,
+}
+
+fn default_velocity_tau_ms() -> f64 {
+    60.0
+}
+fn default_speed_deadband() -> f64 {
+    0.03
+}
+fn default_speed_max() -> f64 {
+    2.0
 }
 
 fn default_domain() -> String {
@@ -98,6 +121,42 @@ impl PlannerConfig {
         range("lead_ms", self.lead_ms, 0.0, 100.0)?;
         range("stale_state_ms", self.stale_state_ms, 1.0, 1000.0)?;
         range("mocap_timeout_ms", self.mocap_timeout_ms, 1.0, 10_000.0)?;
+        range(
+            "obstacle_velocity_tau_ms",
+            self.obstacle_velocity_tau_ms,
+            1.0,
+            1000.0,
+        )?;
+        range(
+            "obstacle_speed_deadband",
+            self.obstacle_speed_deadband,
+            0.0,
+            1.0,
+        )?;
+        range("obstacle_speed_max", self.obstacle_speed_max, 0.1, 10.0)?;
         Ok(())
     }
+
+    /// The obstacle prediction settings.
+    pub fn prediction(&self) -> Prediction {
+        Prediction {
+            enabled: self.predict_obstacles,
+            tau_s: self.obstacle_velocity_tau_ms * 1e-3,
+            deadband: self.obstacle_speed_deadband,
+            max_speed: self.obstacle_speed_max,
+        }
+    }
+}
+
+/// How obstacle velocities are estimated from mocap and used for prediction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction {
+    /// Predict obstacle motion at all (else every obstacle is static at its last measured pose).
+    pub enabled: bool,
+    /// Time constant of the velocity filter, s.
+    pub tau_s: f64,
+    /// Speeds below this are treated as standing still (measurement noise), m/s; faster ones are reduced by it.
+    pub deadband: f64,
+    /// Speeds are clamped to this (a tracking jump is not a real motion), m/s.
+    pub max_speed: f64,
 }

@@ -6,6 +6,7 @@
 //! Bernstein polynomial, ending at rest) and a `PlannerStatus`.
 
 mod config;
+mod mocap;
 mod task;
 
 use std::path::PathBuf;
@@ -21,12 +22,13 @@ use planner::{Overrides, PlanState, Planner};
 use shm_types::clock::monotonic_ns;
 use shm_types::ipc::Domain;
 use shm_types::{
-    BodyRole, JointState, MocapFrame, PlannerStatus, ServoState, TaskCommand, TaskKind,
-    VelocitySegment, cost_term,
+    JointState, MocapFrame, PlannerStatus, ServoState, TaskCommand, TaskKind, VelocitySegment,
+    cost_term,
 };
-use sim_backend::world::{Goal, Iso, Scene};
+use sim_backend::world::{Goal, Scene};
 
 use config::PlannerConfig;
+use mocap::MocapLinks;
 use task::{Sequencer, Target};
 
 /// urcem-planner: the CEM model-predictive planner process.
@@ -94,35 +96,6 @@ fn load_config(cli: &Cli) -> anyhow::Result<PlannerConfig> {
     Ok(cfg)
 }
 
-/// Obstacles and pushables of the scene that follow a mocap body.
-struct MocapLinks {
-    /// (obstacle index, body name, last time seen valid (ns), currently marked valid)
-    obstacles: Vec<(usize, String, Option<u64>, bool)>,
-    /// (pushable index, body name)
-    pushables: Vec<(usize, String)>,
-}
-
-impl MocapLinks {
-    fn from_scene(scene: &Scene) -> Self {
-        let obstacles = scene
-            .obstacles
-            .iter()
-            .enumerate()
-            .filter_map(|(i, o)| o.mocap_body.clone().map(|b| (i, b, None, false)))
-            .collect();
-        let pushables = scene
-            .pushables
-            .iter()
-            .enumerate()
-            .filter_map(|(i, p)| p.mocap_body.clone().map(|b| (i, b)))
-            .collect();
-        Self {
-            obstacles,
-            pushables,
-        }
-    }
-}
-
 fn run(cli: Cli) -> anyhow::Result<()> {
     let cfg = load_config(&cli)?;
     let scene = Scene::load(&cfg.scene)?;
@@ -140,12 +113,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     )?;
     let mut seq = Sequencer::from_scene(&scene);
     apply_target(&mut planner, seq.target());
-    let mut links = MocapLinks::from_scene(&scene);
     // Until a mocap body has been seen, its obstacle is treated as invalid (inflated): conservative.
-    for (i, _, _, valid) in &mut links.obstacles {
-        planner.world_mut().set_obstacle_valid(*i, false);
-        *valid = false;
-    }
+    let mut links = MocapLinks::new(&scene, &mut planner, cfg.prediction());
 
     let domain = Domain::new(&cfg.domain)?;
     let node = domain.node("urcem-planner")?;
@@ -189,21 +158,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             last_watchdog = now;
         }
         if let Some(m) = mocap_sub.latest()? {
-            apply_mocap(&mut planner, &mut links, &m, now);
+            links.apply(&mut planner, &m);
         }
-        let mut invalid = 0u32;
-        for (i, _, seen, valid) in &mut links.obstacles {
-            let fresh = seen.is_some_and(|t| now.saturating_sub(t) <= mocap_timeout_ns);
-            if *valid && !fresh {
-                tracing::warn!(
-                    obstacle = *i,
-                    "mocap body stale: treating its obstacle as invalid (inflated)"
-                );
-                planner.world_mut().set_obstacle_valid(*i, false);
-                *valid = false;
-            }
-            invalid += u32::from(!*valid);
-        }
+        let invalid = links.expire(&mut planner, now, mocap_timeout_ns);
         if let Some(t) = task_sub.latest()? {
             apply_task(&mut planner, &mut seq, &t);
         }
@@ -238,6 +195,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
         let t_eff = js.header.stamp_ns + lead_ns;
         let state = state_at_effect(&js, last.as_ref(), t_eff, lead_ns);
+        let dt = planner.dt();
+        links.predict(&mut planner, t_eff, dt);
         let tick_start = monotonic_ns();
         let (steps, iterations, batch) = (
             planner.steps(),
@@ -415,34 +374,6 @@ fn apply_target(planner: &mut Planner, t: Option<Target>) {
         Some(Target::Pose(p, q)) => planner.set_goal(p.to_array(), q),
         Some(Target::Pad(pad)) => planner.set_pad(pad),
         None => {}
-    }
-}
-
-fn apply_mocap(planner: &mut Planner, links: &mut MocapLinks, m: &MocapFrame, now: u64) {
-    for b in m.bodies() {
-        let name = b.name_str();
-        let pos = DVec3::from_array(b.pos);
-        let quat = DQuat::from_xyzw(b.quat[1], b.quat[2], b.quat[3], b.quat[0]);
-        if let Some(link) = links.obstacles.iter_mut().find(|l| l.1 == name) {
-            if b.is_valid() && b.role != BodyRole::Goal as u32 {
-                planner
-                    .world_mut()
-                    .set_obstacle_pose(link.0, &Iso::from_pos_quat(pos, quat.normalize()));
-                link.2 = Some(now.saturating_sub(b.age_ns));
-                if !link.3 {
-                    planner.world_mut().set_obstacle_valid(link.0, true);
-                    link.3 = true;
-                }
-            } else if link.3 {
-                planner.world_mut().set_obstacle_valid(link.0, false);
-                link.3 = false;
-            }
-        }
-        if let Some(p) = links.pushables.iter().find(|l| l.1 == name)
-            && b.is_valid()
-        {
-            planner.world_mut().set_pushable(p.0, pos);
-        }
     }
 }
 
