@@ -363,6 +363,106 @@ pub fn constrain_joint(
     }
 }
 
+/// One f64 per lane of a sample block (see [`constrain_joint_lanes`]).
+pub type Lanes = [f64; LANES];
+/// Samples per block of the structure-of-arrays layout (the world model's lane count).
+pub const LANES: usize = sim_backend::world::LANES;
+
+/// `if m { a } else { b }` per lane as a bit-mask blend (per-lane `if` is scalarised by the vectoriser).
+#[inline(always)]
+fn blend(m: [bool; LANES], a: &Lanes, b: &Lanes) -> Lanes {
+    let mut r = [0.0; LANES];
+    for l in 0..LANES {
+        let mask = 0u64.wrapping_sub(m[l] as u64);
+        r[l] = f64::from_bits((a[l].to_bits() & mask) | (b[l].to_bits() & !mask));
+    }
+    r
+}
+
+/// [`max_step_towards`] for every lane, bit-identical to it: the segment of g found by counting the segment ends
+/// below |u| (the same index as the scalar search), then one division.
+#[inline(always)]
+fn max_step_towards_lanes(u: &Lanes, da: f64, m: usize) -> Lanes {
+    // Segment ends and offsets, computed exactly as in `inverse_stop`.
+    let mut ends = [0.0; 6];
+    let mut offs = [0.0; 7];
+    for j in 0..=m {
+        let jf = j as f64;
+        if j < m {
+            ends[j] = da * (jf + 1.0) * (jf + 2.0) / 2.0;
+        }
+        offs[j] = da * jf * (jf + 1.0) / 2.0;
+    }
+    let mut r = [0.0; LANES];
+    for l in 0..LANES {
+        // |u| (for u = −0 the scalar path evaluates −0 + 0 = +0 too, so the sign of zero does not matter).
+        let y = u[l].abs();
+        let mut off = offs[0];
+        let mut den = 1.0f64;
+        for j in 0..m {
+            // Ends increase, so "above" holds for a prefix of j: the last true one selects segment j + 1.
+            let mask = 0u64.wrapping_sub((y > ends[j]) as u64);
+            off = f64::from_bits((offs[j + 1].to_bits() & mask) | (off.to_bits() & !mask));
+            den = f64::from_bits((((j + 2) as f64).to_bits() & mask) | (den.to_bits() & !mask));
+        }
+        let v = (y + off) / den;
+        // u < 0 (or NaN): −v, as the scalar −g⁻¹(−u).
+        let neg = (u[l].partial_cmp(&0.0).is_none_or(|o| o.is_lt()) as u64) << 63;
+        r[l] = f64::from_bits(v.to_bits() ^ neg);
+    }
+    r
+}
+
+/// [`constrain_joint`] for [`LANES`] samples at once (structure of arrays: `free[k][lane]`), bit-identical to
+/// calling [`constrain_joint`] on every lane; branch-free so that it vectorises.
+#[inline(always)]
+pub fn constrain_joint_lanes(
+    start: [f64; 3],
+    free: &mut [Lanes; 6],
+    dv: f64,
+    da: f64,
+    q_min: f64,
+    q_max: f64,
+) {
+    let mut c = [start[2]; LANES];
+    let mut d_prev = [start[2] - start[1]; LANES];
+    for k in 0..6 {
+        let m = 5 - k;
+        let reach = (m as f64 + 1.0) * da;
+        let mut up = [0.0; LANES];
+        let mut down = [0.0; LANES];
+        for l in 0..LANES {
+            up[l] = q_max - c[l];
+            down[l] = c[l] - q_min;
+        }
+        let hi_pos = max_step_towards_lanes(&up, da, m);
+        let lo_pos = max_step_towards_lanes(&down, da, m);
+        let mut clamped = [0.0; LANES];
+        let mut brake = [0.0; LANES];
+        let mut ok = [false; LANES];
+        for l in 0..LANES {
+            let dp = d_prev[l];
+            let lo = (-dv).max(dp - da).max(-reach).max(-lo_pos[l]);
+            let hi = dv.min(dp + da).min(reach).min(hi_pos[l]);
+            brake[l] = dp.signum() * (dp.abs() - da).max(0.0);
+            let d = free[k][l] - c[l];
+            clamped[l] = d.max(lo).min(hi);
+            ok[l] = lo <= hi;
+        }
+        let d = blend(ok, &clamped, &brake);
+        let mut fin = [false; LANES];
+        for l in 0..LANES {
+            fin[l] = d[l].is_finite();
+        }
+        let d = blend(fin, &d, &brake);
+        for l in 0..LANES {
+            c[l] += d[l];
+        }
+        free[k] = c;
+        d_prev = d;
+    }
+}
+
 /// Binomial coefficient as f64 (small n).
 fn binom(n: usize, k: usize) -> f64 {
     let mut r = 1.0;
@@ -664,6 +764,60 @@ mod tests {
         assert!(stretched > 100, "stretched {stretched}");
         assert!(adjusted > 10, "adjusted {adjusted}");
         assert!(checked > 9_000, "checked {checked}, refused {refused}");
+    }
+
+    /// The vectorised constraint is the scalar one, bit for bit, on every lane (so the limit property above holds
+    /// for it too), including inputs far outside the limits and non-finite ones.
+    #[test]
+    fn lane_constraint_is_bit_identical_to_scalar() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+        let lim = Limits::thesis();
+        let mut windows = 0;
+        while windows < 2_000 {
+            let start = random_start(&mut rng, &lim);
+            let t = [0.4, 0.8, 2.5][windows % 3];
+            let Ok(w) = Window::new(&start, &lim, t) else {
+                continue;
+            };
+            windows += 1;
+            for j in 0..DOF {
+                let mut lanes = [[0.0; LANES]; 6];
+                let mut scalar = [[0.0; 6]; LANES];
+                for l in 0..LANES {
+                    let scale = [0.001, 0.05, 0.5, 5.0][rng.random_range(0..4)];
+                    for k in 0..6 {
+                        let v = match rng.random_range(0..200) {
+                            0 => f64::NAN,
+                            1 => f64::INFINITY,
+                            2 => -0.0,
+                            _ => start.q[j] + rng.random_range(-scale..scale),
+                        };
+                        lanes[k][l] = v;
+                        scalar[l][k] = v;
+                    }
+                }
+                constrain_joint_lanes(
+                    w.start[j], &mut lanes, w.dv[j], w.da[j], w.q_min[j], w.q_max[j],
+                );
+                for l in 0..LANES {
+                    constrain_joint(
+                        w.start[j],
+                        &mut scalar[l],
+                        w.dv[j],
+                        w.da[j],
+                        w.q_min[j],
+                        w.q_max[j],
+                    );
+                    for k in 0..6 {
+                        assert_eq!(
+                            lanes[k][l].to_bits(),
+                            scalar[l][k].to_bits(),
+                            "joint {j} lane {l} k {k}"
+                        );
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -7,13 +7,15 @@
 //! number of rayon threads.
 
 use crate::bernstein::{
-    DOF, FREE_PER_JOINT, GridBasis, NC, NFREE, Window, time_shift_matrix_affine,
+    DOF, FREE_PER_JOINT, GridBasis, NC, NFREE, Window, constrain_joint_lanes,
+    time_shift_matrix_affine,
 };
 use nalgebra::SMatrix;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand_distr::{Distribution, StandardNormal};
 use rayon::prelude::*;
+use sim_backend::world::lanes::{SimdKernel, dispatch};
 
 /// Samples per block (one SIMD-friendly structure-of-arrays block of the world model).
 pub const LANES: usize = sim_backend::world::LANES;
@@ -108,14 +110,20 @@ pub struct CemResult {
     pub mean_elite_cost: Vec<f64>,
 }
 
-/// One block of samples: noise, constrained samples, the evaluator's buffers and the costs.
+/// One block of samples: the samples, the evaluator's buffers and the costs.
 struct SampleBlock<B> {
-    /// Standard normal draws, `[coef][lane]`.
-    z: [[f64; LANES]; NFREE],
-    /// Constrained samples, `[lane][coef]`.
-    xi: [[f64; NFREE]; LANES],
+    /// Standard normal draws, then (in place) the samples ξ = μ + L·z, then the constrained samples,
+    /// `[coef][lane]` (structure of arrays, so every step vectorises across lanes).
+    x: [[f64; LANES]; NFREE],
     eval: B,
     costs: BlockCosts,
+}
+
+impl<B> SampleBlock<B> {
+    /// The constrained free parameters of `lane`.
+    fn sample(&self, lane: usize) -> [f64; NFREE] {
+        std::array::from_fn(|k| self.x[k][lane])
+    }
 }
 
 /// Read-only data of one iteration, shared by all blocks.
@@ -283,8 +291,7 @@ impl<E: Evaluator> Cem<E> {
         let n_blocks = cfg.batch.div_ceil(LANES);
         let blocks = (0..n_blocks)
             .map(|_| SampleBlock {
-                z: [[0.0; LANES]; NFREE],
-                xi: [[0.0; NFREE]; LANES],
+                x: [[0.0; LANES]; NFREE],
                 eval: evaluator.new_block(steps),
                 costs: BlockCosts::default(),
             })
@@ -482,10 +489,15 @@ impl<E: Evaluator> Cem<E> {
             };
             let ev = &self.evaluator;
             let steps = self.steps;
-            self.blocks
-                .par_iter_mut()
-                .enumerate()
-                .for_each(|(b, blk)| run_block(&shared, ev, steps, b, blk));
+            self.blocks.par_iter_mut().enumerate().for_each(|(b, blk)| {
+                dispatch(BlockJob {
+                    sh: &shared,
+                    ev,
+                    steps,
+                    b,
+                    blk,
+                })
+            });
             // Gather costs in sample order.
             for (b, blk) in self.blocks.iter().enumerate() {
                 for l in 0..LANES {
@@ -519,9 +531,9 @@ impl<E: Evaluator> Cem<E> {
             for &e in elites.iter() {
                 let e = e as usize;
                 let w = (-(costs[e] - c_min) / self.cfg.lambda).exp();
-                let xi = &self.blocks[e / LANES].xi[e % LANES];
+                let x = &self.blocks[e / LANES].x;
                 for k in 0..NFREE {
-                    new_mu[k] += w * xi[k];
+                    new_mu[k] += w * x[k][e % LANES];
                 }
                 wsum += w;
                 mean_cost += w * costs[e];
@@ -534,10 +546,10 @@ impl<E: Evaluator> Cem<E> {
             for &e in elites.iter() {
                 let e = e as usize;
                 let w = (-(costs[e] - c_min) / self.cfg.lambda).exp() / wsum;
-                let xi = &self.blocks[e / LANES].xi[e % LANES];
+                let x = &self.blocks[e / LANES].x;
                 let mut d = [0.0; NFREE];
                 for k in 0..NFREE {
-                    d[k] = xi[k] - new_mu[k];
+                    d[k] = x[k][e % LANES] - new_mu[k];
                 }
                 for r in 0..NFREE {
                     let wr = w * d[r];
@@ -562,7 +574,7 @@ impl<E: Evaluator> Cem<E> {
             if it == 0 || c_min < self.result.cost {
                 let blk = &self.blocks[best / LANES];
                 let lane = best % LANES;
-                self.result.best = blk.xi[lane];
+                self.result.best = blk.sample(lane);
                 self.result.cost = c_min;
                 self.result.terms = blk.costs.terms[lane];
                 self.result.min_clearance = blk.costs.min_clearance[lane];
@@ -575,7 +587,26 @@ impl<E: Evaluator> Cem<E> {
     }
 }
 
+/// One block's work, run through [`dispatch`] so that the sampling, constraint and grid arithmetic (and the
+/// evaluator's scoring, where it is inlined) is compiled for the CPU's widest vector instructions.
+struct BlockJob<'a, 'b, E: Evaluator> {
+    sh: &'a IterShared<'a>,
+    ev: &'a E,
+    steps: usize,
+    b: usize,
+    blk: &'b mut SampleBlock<E::Block>,
+}
+
+impl<E: Evaluator> SimdKernel for BlockJob<'_, '_, E> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        run_block(self.sh, self.ev, self.steps, self.b, self.blk)
+    }
+}
+
 /// Sampling, constraints, trajectory evaluation and rollout of one block.
+#[inline(always)]
 fn run_block<E: Evaluator>(
     sh: &IterShared<'_>,
     ev: &E,
@@ -586,42 +617,49 @@ fn run_block<E: Evaluator>(
     let first = b * LANES;
     let valid = sh.batch.saturating_sub(first).min(LANES);
     let mut rng = block_rng(sh.seed, sh.tick, sh.iteration, b as u64);
+    let x = &mut blk.x;
     for k in 0..NFREE {
         for l in 0..LANES {
-            blk.z[k][l] = StandardNormal.sample(&mut rng);
+            x[k][l] = StandardNormal.sample(&mut rng);
         }
     }
-    // ξ = μ + L z, lanes innermost (vectorises).
-    for r in 0..NFREE {
+    // ξ = μ + L z in place, lanes innermost (vectorises); row r needs z_0..z_r only, so rows go from the last up.
+    for r in (0..NFREE).rev() {
         let mut acc = [sh.mu[r]; LANES];
         let row = &sh.chol[r];
         for c in 0..=r {
             let lrc = row[c];
-            let z = &blk.z[c];
+            let z = &x[c];
             for l in 0..LANES {
                 acc[l] += lrc * z[l];
             }
         }
-        for l in 0..LANES {
-            blk.xi[l][r] = acc[l];
+        x[r] = acc;
+    }
+    let w = sh.window;
+    for j in 0..DOF {
+        let f: &mut [[f64; LANES]; FREE_PER_JOINT] = (&mut x
+            [j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT])
+            .try_into()
+            .expect("six free parameters per joint");
+        constrain_joint_lanes(w.start[j], f, w.dv[j], w.da[j], w.q_min[j], w.q_max[j]);
+    }
+    for row in x.iter_mut() {
+        let v0 = row[0];
+        for v in row.iter_mut().skip(valid) {
+            *v = v0;
         }
-    }
-    for l in 0..LANES {
-        sh.window.constrain(&mut blk.xi[l]);
-    }
-    for l in valid..LANES {
-        blk.xi[l] = blk.xi[0];
     }
     for k in 0..steps {
         let fb = &sh.free_basis[k];
         for j in 0..DOF {
             let base = sh.base[k][j];
+            let f = &x[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT];
             let q = ev.q_mut(&mut blk.eval, k, j);
             for l in 0..LANES {
-                let f = &blk.xi[l][j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT];
                 let mut v = base;
                 for m in 0..FREE_PER_JOINT {
-                    v += fb[m] * f[m];
+                    v += fb[m] * f[m][l];
                 }
                 q[l] = v as f32;
             }

@@ -5,7 +5,7 @@
 //! best sample, for reporting), so a new task is a new list of terms, not a new optimizer.
 
 use crate::cem::{BlockCosts, Evaluator, LANES, MAX_TERMS};
-use sim_backend::world::{QBlock, RolloutBlock, Scene, TaskKind, WorldModel};
+use sim_backend::world::{L, QBlock, RolloutBlock, Scene, TaskKind, WorldModel};
 
 /// One cost term. Sums run over the rollout's grid points i = 0..N−1 (t = (i+1)·dt); w_i = i/(N−1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -186,8 +186,9 @@ impl CostModel {
     }
 }
 
-/// 2·arccos(x) for x in [0, 1], polynomial (Abramowitz & Stegun 4.4.46, |error| ≤ 2e-8 rad), vectorisable.
-#[inline(always)]
+/// 2·arccos(x) for x in [0, 1], polynomial (Abramowitz & Stegun 4.4.46, |error| ≤ 2e-8 rad): the scalar
+/// definition of [`two_acos_l`], which the cost uses.
+#[cfg(test)]
 fn two_acos(x: f32) -> f32 {
     let x = x.clamp(0.0, 1.0);
     let p = std::f32::consts::FRAC_PI_2
@@ -216,29 +217,34 @@ pub struct WorldEvaluator {
 }
 
 impl WorldEvaluator {
+    /// Sums the terms per lane. Written over whole lanes ([`L`]) so that it vectorises (it runs inside the
+    /// planner's SIMD dispatch); per lane, the arithmetic and its order are the scalar definitions above.
     #[inline(always)]
     fn score(&self, out: &RolloutBlock, costs: &mut BlockCosts) {
         let n = out.steps();
-        let mut acc = [[0.0f32; LANES]; MAX_TERMS];
-        let mut clear = [f32::INFINITY; LANES];
+        let zero = L::splat(0.0);
+        let one = L::splat(1.0);
+        let mut acc = [zero; MAX_TERMS];
         let m = &self.model;
+        let time_w = |k: usize| {
+            if n > 1 {
+                k as f32 / (n - 1) as f32
+            } else {
+                1.0
+            }
+        };
+        let ld = |x: &[f32; LANES]| L(*x);
         for (ti, &(term, _)) in m.terms.iter().enumerate() {
-            let a = &mut acc[ti];
+            let mut a = zero;
             match term {
                 Term::Goal => {
                     for k in 0..n {
-                        let w = if n > 1 {
-                            k as f32 / (n - 1) as f32
-                        } else {
-                            1.0
-                        };
+                        let w = time_w(k);
                         let [x, y, z] = out.tcp_pos(k);
-                        for l in 0..LANES {
-                            let dx = x[l] - m.goal_pos[0];
-                            let dy = y[l] - m.goal_pos[1];
-                            let dz = z[l] - m.goal_pos[2];
-                            a[l] += w * (dx * dx + dy * dy + dz * dz).sqrt();
-                        }
+                        let dx = ld(x) - m.goal_pos[0];
+                        let dy = ld(y) - m.goal_pos[1];
+                        let dz = ld(z) - m.goal_pos[2];
+                        a = a + (dx * dx + dy * dy + dz * dz).sqrt() * w;
                     }
                 }
                 Term::Orientation | Term::TcpOrientation => {
@@ -248,33 +254,21 @@ impl WorldEvaluator {
                         (m.tcp_down, false)
                     };
                     for k in 0..n {
-                        let w = if !weighted {
-                            1.0
-                        } else if n > 1 {
-                            k as f32 / (n - 1) as f32
-                        } else {
-                            1.0
-                        };
+                        let w = if weighted { time_w(k) } else { 1.0 };
                         let [qw, qx, qy, qz] = out.tcp_quat(k);
-                        for l in 0..LANES {
-                            let d = qw[l] * g[0] + qx[l] * g[1] + qy[l] * g[2] + qz[l] * g[3];
-                            a[l] += w * two_acos(d.abs());
-                        }
+                        let d = ld(qw) * g[0] + ld(qx) * g[1] + ld(qy) * g[2] + ld(qz) * g[3];
+                        a = a + two_acos_l(d.abs()) * w;
                     }
                 }
                 Term::Collision => {
                     let keep = 1.0 - m.gamma;
                     for k in 0..n {
                         for &p in &m.pairs {
-                            let d = out.dist(k, p as usize);
-                            for l in 0..LANES {
-                                a[l] += if d[l] < 0.0 { 1.0 } else { 0.0 };
-                            }
+                            let d = ld(out.dist(k, p as usize));
+                            a = a + d.lt_select(zero, one, zero);
                             if k + 1 < n {
-                                let d1 = out.dist(k + 1, p as usize);
-                                for l in 0..LANES {
-                                    a[l] += (keep * d[l] - d1[l]).max(0.0);
-                                }
+                                let d1 = ld(out.dist(k + 1, p as usize));
+                                a = a + (d * keep - d1).max(zero);
                             }
                         }
                     }
@@ -283,47 +277,60 @@ impl WorldEvaluator {
                     for k in 0..n {
                         let [x, y, z] = out.tcp_pos(k);
                         let [ox, oy, oz] = out.pushable_pos(k, m.push_object);
-                        for l in 0..LANES {
-                            let (ex, ey, ez) = (ox[l] - x[l], oy[l] - y[l], oz[l] - z[l]);
-                            let (gx, gy) = (m.pad[0] - ox[l], m.pad[1] - oy[l]);
-                            let og = (gx * gx + gy * gy).sqrt();
-                            a[l] += match term {
-                                Term::Align => {
-                                    let eo = (ex * ex + ey * ey + ez * ez).sqrt();
-                                    let cos = (ex * gx + ey * gy) / (eo * og + PUSH_EPS);
-                                    (cos - 1.0).abs()
-                                }
-                                Term::Approach => {
-                                    let s = PUSH_BEHIND / (og + PUSH_EPS);
-                                    let (ax, ay) = (ex - s * gx, ey - s * gy);
-                                    (ax * ax + ay * ay + ez * ez).sqrt()
-                                }
-                                _ => og,
-                            };
-                        }
+                        let (ox, oy) = (ld(ox), ld(oy));
+                        let (ex, ey, ez) = (ox - ld(x), oy - ld(y), ld(oz) - ld(z));
+                        let (gx, gy) = (L::splat(m.pad[0]) - ox, L::splat(m.pad[1]) - oy);
+                        let og = (gx * gx + gy * gy).sqrt();
+                        a = a + match term {
+                            Term::Align => {
+                                let eo = (ex * ex + ey * ey + ez * ez).sqrt();
+                                let cos = (ex * gx + ey * gy) / (eo * og + PUSH_EPS);
+                                (cos - 1.0).abs()
+                            }
+                            Term::Approach => {
+                                let s = L::splat(PUSH_BEHIND) / (og + PUSH_EPS);
+                                let (ax, ay) = (ex - s * gx, ey - s * gy);
+                                (ax * ax + ay * ay + ez * ez).sqrt()
+                            }
+                            _ => og,
+                        };
                     }
                 }
             }
+            acc[ti] = a;
         }
+        let mut clear = L::splat(f32::INFINITY);
         for k in 0..n {
             for &p in &m.pairs {
-                let d = out.dist(k, p as usize);
-                for l in 0..LANES {
-                    clear[l] = clear[l].min(d[l]);
-                }
+                clear = clear.min(ld(out.dist(k, p as usize)));
             }
         }
         for l in 0..LANES {
             let mut total = 0.0f64;
             for (ti, &(_, w)) in m.terms.iter().enumerate() {
-                let v = w * acc[ti][l] as f64;
+                let v = w * acc[ti].0[l] as f64;
                 costs.terms[l][ti] = v;
                 total += v;
             }
             costs.cost[l] = total;
-            costs.min_clearance[l] = clear[l] as f64;
+            costs.min_clearance[l] = clear.0[l] as f64;
         }
     }
+}
+
+/// [`two_acos`] per lane (the same arithmetic).
+#[inline(always)]
+fn two_acos_l(x: L) -> L {
+    let x = x.clamp(0.0, 1.0);
+    let p = (x
+        * (x * (x
+            * (x * (x * (x * (L::splat(0.006_670_09) - x * 0.001_262_491) - 0.017_088_126)
+                + 0.030_891_88)
+                - 0.050_174_3)
+            + 0.088_978_99)
+            - 0.214_598_8))
+        + std::f32::consts::FRAC_PI_2;
+    (L::splat(1.0) - x).sqrt() * 2.0 * p
 }
 
 impl Evaluator for WorldEvaluator {
@@ -346,6 +353,7 @@ impl Evaluator for WorldEvaluator {
         block.q.q_mut(step, joint)
     }
 
+    #[inline(always)]
     fn evaluate(&self, block: &mut WorldBlock, _valid: usize, costs: &mut BlockCosts) {
         self.world.rollout(&block.q, &mut block.out);
         self.score(&block.out, costs);
@@ -366,6 +374,18 @@ mod tests {
             let x = i as f32 / 1000.0;
             let e = 2.0 * (x as f64).acos();
             assert!((two_acos(x) as f64 - e).abs() < 1e-5, "{x}");
+        }
+    }
+
+    #[test]
+    fn lane_two_acos_is_bit_identical_to_scalar() {
+        for i in 0..=100_000 {
+            let x = i as f32 / 100_000.0;
+            assert_eq!(
+                two_acos_l(L::splat(x)).0[7].to_bits(),
+                two_acos(x).to_bits(),
+                "{x}"
+            );
         }
     }
 }

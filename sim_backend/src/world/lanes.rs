@@ -264,6 +264,46 @@ pub fn sincos(x: L) -> (L, L) {
     (L(s), L(c))
 }
 
+/// A computation to run with the widest SIMD instruction set of this CPU (see [`dispatch`]). Implement `run` with
+/// `#[inline(always)]` and keep the hot code `#[inline(always)]` too: only what is inlined into the dispatched
+/// function is compiled for the wider instruction set.
+pub trait SimdKernel {
+    /// What the computation returns.
+    type Output;
+    /// The computation.
+    fn run(self) -> Self::Output;
+}
+
+/// Runs `k` compiled for AVX-512F (or AVX2, or the baseline) as detected at run time, like the rollout. No FMA
+/// contraction or fast-math happens on any path, so the result is bit-identical whichever path runs.
+#[inline]
+pub fn dispatch<K: SimdKernel>(k: K) -> K::Output {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F (and with it AVX2) was detected at run time on this CPU.
+            return unsafe { run_avx512(k) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 was detected at run time on this CPU.
+            return unsafe { run_avx2(k) };
+        }
+    }
+    k.run()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx2")]
+fn run_avx512<K: SimdKernel>(k: K) -> K::Output {
+    k.run()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn run_avx2<K: SimdKernel>(k: K) -> K::Output {
+    k.run()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
