@@ -36,8 +36,8 @@ use sim_backend::world::{Robot, Scene};
 
 use crate::ops::codec::{self, Recorded};
 use crate::ops::metrics;
-use crate::ops::sd_notify::Notifier;
 use crate::ops::signals::StopFlag;
+use shm_types::sd_notify::Notifier;
 use sink::{ChanId, Sink};
 
 /// Arguments of `urcem record`.
@@ -680,6 +680,16 @@ pub fn record(args: &Args) -> anyhow::Result<RecordStats> {
         stats.rejected.insert(topic.clone(), s.rejected.total());
         stats.restarts.insert(topic, s.restarts);
     }
+    // One line for the logs (a demo's recorder.log): the recorder's own overhead and whether it kept up.
+    tracing::info!(
+        seconds = format_args!("{seconds:.1}"),
+        cpu_percent_of_one_core = format_args!("{:.1}", 100.0 * cpu / seconds.max(1e-9)),
+        written = stats.written.values().sum::<u64>(),
+        dropped = stats.dropped.values().sum::<u64>(),
+        rejected = stats.rejected.values().sum::<u64>(),
+        stopped_by,
+        "recorder stopped"
+    );
     let mut meta = BTreeMap::new();
     meta.insert("seconds".into(), format!("{seconds:.3}"));
     meta.insert("cpu_seconds".into(), format!("{cpu:.3}"));

@@ -10,6 +10,7 @@
 pub mod clock;
 pub mod frames;
 pub mod ipc;
+pub mod sd_notify;
 pub mod validate;
 
 pub use frames::*;

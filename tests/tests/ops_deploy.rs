@@ -1,15 +1,18 @@
 //! Deployment: the systemd units pass `systemd-analyze verify` (where installed) and carry the keys the design asks
-//! for; each process sends READY=1 and WATCHDOG=1 to NOTIFY_SOCKET (here: the recorder; the other binaries join when
-//! they are wired to sd-notify); install.sh is valid shell (it is never run here).
+//! for; each process (urcem-servo against a urcem-sim on loopback, urcem-mocap, urcem-planner, `urcem record`) sends
+//! READY=1 and then WATCHDOG=1 to a fake NOTIFY_SOCKET, each in an iceoryx2 domain of its own, and exits 0 on
+//! SIGTERM; install.sh is valid shell (it is never run here).
 
 mod ops_common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::time::Duration;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 use ops_common::*;
+use shm_types::ipc::Domain;
+use shm_types::{Frame, JointState, MocapStatus};
 
 const UNITS: [&str; 5] = [
     "urcem.target",
@@ -274,4 +277,148 @@ fn install_script_is_valid_bash() {
         "checks must come before any change"
     );
     assert!(text.contains("set -euo pipefail"));
+}
+
+/// Starts `cmd` with a fake NOTIFY_SOCKET in `dir` (WATCHDOG_USEC 400 ms: a ping every 200 ms); asserts READY=1
+/// within `ready_within`, then a WATCHDOG=1 after it.
+fn expect_ready_then_watchdog(
+    name: &str,
+    mut cmd: Command,
+    dir: &Path,
+    ready_within: Duration,
+) -> ChildGuard {
+    let notify = FakeNotify::bind(dir);
+    let child = cmd
+        .env("NOTIFY_SOCKET", &notify.path)
+        .env("WATCHDOG_USEC", "400000")
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting {name}: {e}"));
+    let mut guard = ChildGuard(Some(child));
+    if let Err(seen) = notify.wait_for("READY=1", ready_within) {
+        let status = guard.child().try_wait().unwrap();
+        panic!("{name} sent no READY=1 within {ready_within:?} (got {seen:?}, exit {status:?})");
+    }
+    let seen = notify.wait_for("WATCHDOG=1", Duration::from_secs(5));
+    assert!(
+        seen.is_ok(),
+        "{name}: no WATCHDOG=1 after READY=1: {:?}",
+        seen.unwrap_err()
+    );
+    let seen = notify.wait_for("WATCHDOG=1", Duration::from_secs(5));
+    assert!(seen.is_ok(), "{name}: WATCHDOG=1 is not periodic");
+    guard
+}
+
+/// SIGTERM, then a clean exit 0.
+fn expect_clean_exit_on_sigterm(name: &str, g: &mut ChildGuard) {
+    g.signal(libc::SIGTERM);
+    let status = g.wait(Duration::from_secs(20));
+    assert!(status.success(), "{name} exited with {status:?} on SIGTERM");
+}
+
+/// Waits for a frame of `F` in `domain`.
+fn expect_frame<F: Frame>(domain: &str, within: Duration) -> F {
+    let d = Domain::new(domain).unwrap();
+    let node = d.node("notify-test").unwrap();
+    let mut sub = node.subscriber::<F>().unwrap();
+    let t0 = Instant::now();
+    loop {
+        if let Some(f) = sub.latest().unwrap() {
+            return f;
+        }
+        assert!(
+            t0.elapsed() < within,
+            "no {} in domain {domain} within {within:?}",
+            F::NAME
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn servo_sends_ready_once_connected_then_watchdog() {
+    let dir = temp_dir("nservo");
+    let domain = unique_domain("nservo");
+    let addr = loopback_for_test(0);
+    let mut sim = ChildGuard(Some(
+        Command::new(workspace_bin("sim_backend", "urcem-sim", &["standin"]))
+            .args([
+                "--bind",
+                &addr.to_string(),
+                "--realtime",
+                "--start-running",
+                "--no-natnet",
+            ])
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("starting urcem-sim"),
+    ));
+    wait_for_port((addr, 30004).into(), Duration::from_secs(20), &mut sim);
+    wait_for_port((addr, 29999).into(), Duration::from_secs(20), &mut sim);
+    let cfg = std::fs::read_to_string(repo_root().join("config/servo-sim.toml"))
+        .unwrap()
+        .replace("host = \"127.0.0.1\"", &format!("host = \"{addr}\""))
+        .replace("domain = \"urcem-sim\"", &format!("domain = \"{domain}\""));
+    assert!(cfg.contains(&domain) && cfg.contains(&addr.to_string()));
+    let cfg_path = dir.join("servo.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let mut cmd = Command::new(workspace_bin("rt_loop", "urcem-servo", &[]));
+    cmd.arg("--config").arg(&cfg_path);
+    let mut servo = expect_ready_then_watchdog("urcem-servo", cmd, &dir, Duration::from_secs(30));
+    // READY=1 promises a connected robot and JointStates on shared memory.
+    let js: JointState = expect_frame(&domain, Duration::from_secs(5));
+    assert_ne!(js.robot_mode, 0, "JointState without a robot state");
+    expect_clean_exit_on_sigterm("urcem-servo", &mut servo);
+    expect_clean_exit_on_sigterm("urcem-sim", &mut sim);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn mocap_sends_ready_and_watchdog_and_exits_cleanly_on_sigterm() {
+    let dir = temp_dir("nmocap");
+    let domain = unique_domain("nmocap");
+    // Nobody streams at this address: urcem-mocap is bound, keeps asking, and re-publishes its (empty) frame and
+    // status every status period.
+    let addr = loopback_for_test(1);
+    let cfg = format!(
+        "domain = \"{domain}\"\nsource = \"natnet\"\n[natnet]\nserver = \"{addr}\"\ncommand_port = 1510\n\
+         multicast = false\n[health]\nstale_after_ms = 100\nstatus_period_ms = 100\n"
+    );
+    let cfg_path = dir.join("mocap.toml");
+    std::fs::write(&cfg_path, cfg).unwrap();
+    let mut cmd = Command::new(workspace_bin("drivers", "urcem-mocap", &[]));
+    cmd.arg("--config").arg(&cfg_path);
+    let mut mocap = expect_ready_then_watchdog("urcem-mocap", cmd, &dir, Duration::from_secs(20));
+    let _: MocapStatus = expect_frame(&domain, Duration::from_secs(5));
+    expect_clean_exit_on_sigterm("urcem-mocap", &mut mocap);
+    // SIGINT too (Ctrl-C in a terminal).
+    let mut cmd = Command::new(workspace_bin("drivers", "urcem-mocap", &[]));
+    cmd.arg("--config").arg(&cfg_path);
+    let dir2 = dir.join("again");
+    std::fs::create_dir_all(&dir2).unwrap();
+    let mut mocap = expect_ready_then_watchdog("urcem-mocap", cmd, &dir2, Duration::from_secs(20));
+    mocap.signal(libc::SIGINT);
+    let status = mocap.wait(Duration::from_secs(20));
+    assert!(
+        status.success(),
+        "urcem-mocap exited with {status:?} on SIGINT"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn planner_sends_ready_and_watchdog() {
+    let dir = temp_dir("nplanner");
+    let domain = unique_domain("nplanner");
+    let mut cmd = Command::new(workspace_bin("planner", "urcem-planner", &[]));
+    cmd.arg("--scene")
+        .arg(repo_root().join("config/scenes/collision_avoidance.toml"))
+        .args(["--domain", &domain, "--threads", "1"]);
+    let mut planner =
+        expect_ready_then_watchdog("urcem-planner", cmd, &dir, Duration::from_secs(30));
+    expect_clean_exit_on_sigterm("urcem-planner", &mut planner);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -4,6 +4,10 @@
 //! the config's domain. Lab bring-up: `--natnet HOST[:PORT]` or `--vrpn DEVICE@HOST[:PORT]` (or
 //! `DEVICE@tcp://HOST:PORT`) with `--print` (JSON lines on stdout); `--replay CAPTURE` feeds a pcap/pcapng capture
 //! through the same parsers; `calibrate POINTS.csv` fits the mocap → robot transform.
+//!
+//! SIGINT/SIGTERM end it cleanly (exit 0) within one status period. Under systemd (`Type=notify`) it sends
+//! `READY=1` once the source's socket is bound and the publishers exist, and `WATCHDOG=1` about once a second from
+//! its loop (`shm_types::sd_notify`).
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
@@ -15,11 +19,24 @@ use drivers::vrpn::{self, Event, StreamDecoder};
 use shm_types::clock::monotonic_ns;
 use shm_types::frames::{MocapFrame, MocapStatus};
 use shm_types::ipc::{Domain, Publisher};
+use shm_types::sd_notify::{Notifier, WatchdogPinger};
 use std::collections::HashMap;
 use std::io::Write;
 use std::net::{Ipv4Addr, SocketAddrV4};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// Set by SIGINT/SIGTERM; the loops check it at least once per status period.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_sig: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+fn stopping() -> bool {
+    STOP.load(Ordering::Relaxed)
+}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -218,6 +235,11 @@ fn run(cli: Cli) -> Result<()> {
     if cli.config.is_none() && !cli.print {
         bail!("nothing to do: give --print (lab bring-up) or --config FILE (publishes MocapFrame)");
     }
+    // SAFETY: `on_signal` is async-signal-safe (one atomic store); the handler stays valid for the process.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
     let mut out = Output::new(&cfg, cli.config.is_some(), cli.print)?;
     let mut ingest = Ingest::new(&cfg);
     match &cli.replay {
@@ -322,10 +344,20 @@ fn live(
     out: &mut Output,
     duration: Option<f64>,
 ) -> Result<()> {
+    let notifier = Notifier::from_env().context("connecting to NOTIFY_SOCKET")?;
     let mut src = Source::open(&cfg.source).context("opening the mocap source")?;
+    // Bound and publishing from here on (a quiet source is re-published every status period).
+    let _ = notifier.ready();
+    let mut pinger = WatchdogPinger::new(&notifier);
     let end = duration.map(|d| Instant::now() + Duration::from_secs_f64(d.max(0.0)));
     let period = cfg.health.status_period_ns;
     loop {
+        pinger.tick(&notifier, monotonic_ns());
+        if stopping() {
+            let _ = notifier.stopping();
+            tracing::info!("signal: stopping");
+            return Ok(());
+        }
         let now = Instant::now();
         let wait = match end {
             Some(e) if now >= e => return Ok(()),
@@ -375,7 +407,7 @@ fn replay(
             HashMap::new();
         let mut count = 0u64;
         for p in &packets {
-            if end.is_some_and(|e| p.ts_ns > e) {
+            if end.is_some_and(|e| p.ts_ns > e) || stopping() {
                 break;
             }
             let mut updated = Vec::new();
@@ -436,7 +468,7 @@ fn replay(
     } else {
         let mut s = NatNetSession::new(natnet_version);
         for p in &packets {
-            if end.is_some_and(|e| p.ts_ns > e) {
+            if end.is_some_and(|e| p.ts_ns > e) || stopping() {
                 break;
             }
             let Payload::Udp { data, .. } = &p.payload else {

@@ -3,6 +3,11 @@
 //! Start-up: load and validate the config, lock memory, pin the CPU and set SCHED_FIFO (warning where not
 //! permitted), open shared memory, then run the loop: connect RTDE, upload the control program, follow segments.
 //! SIGINT/SIGTERM: stop the arm (mode stop, zero velocity) and exit 0.
+//!
+//! systemd (`Type=notify`, `WatchdogSec=`): `READY=1` once the robot is connected and the first JointState with a
+//! robot state is published; `WATCHDOG=1` about once a second (at most half of `WATCHDOG_USEC`) from the loop itself,
+//! so a stuck loop is restarted. Both are sent from the tick's observer as one non-blocking `send(2)` of a constant
+//! message on a socket connected at start-up: no allocation, no lock.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -10,12 +15,33 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use rt_loop::config::ServoConfig;
 use rt_loop::io::Endpoints;
-use rt_loop::runner::{Ports, run};
+use rt_loop::runner::{Observer, Ports, TickRecord, run};
+use rt_loop::tick::TickOutput;
+use shm_types::sd_notify::{Notifier, WatchdogPinger};
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(_sig: libc::c_int) {
     STOP.store(true, Ordering::SeqCst);
+}
+
+/// Tells systemd when the servo is up and that its loop is alive. Runs inside the tick: constant messages only.
+struct SystemdObserver {
+    notifier: Notifier,
+    pinger: WatchdogPinger,
+    ready: bool,
+}
+
+impl Observer for SystemdObserver {
+    fn on_tick(&mut self, rec: &TickRecord, out: &TickOutput) {
+        // robot_mode 0 (DISCONNECTED) is the value before the first RTDE data package of a connection.
+        if !self.ready && rec.connected && out.joint_state_valid && out.joint_state.robot_mode != 0
+        {
+            self.ready = true;
+            let _ = self.notifier.ready();
+        }
+        self.pinger.tick(&self.notifier, rec.wake_ns);
+    }
 }
 
 fn usage() -> ExitCode {
@@ -68,6 +94,18 @@ fn main() -> ExitCode {
         println!("{}: ok", path.display());
         return ExitCode::SUCCESS;
     }
+    let notifier = match Notifier::from_env() {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("error: connecting to NOTIFY_SOCKET: {e}");
+            return ExitCode::from(1);
+        }
+    };
+    let mut observer = SystemdObserver {
+        pinger: WatchdogPinger::new(&notifier),
+        notifier,
+        ready: false,
+    };
     // SAFETY: `on_signal` is async-signal-safe (one atomic store); the handler stays valid for the process.
     unsafe {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
@@ -94,7 +132,9 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    match run(&cfg, endpoints, &mut ports, &STOP, &mut ()) {
+    let result = run(&cfg, endpoints, &mut ports, &STOP, &mut observer);
+    let _ = observer.notifier.stopping();
+    match result {
         Ok(s) => {
             tracing::info!(
                 ticks = s.ticks,

@@ -62,6 +62,58 @@ pub fn urcem_bin() -> PathBuf {
     bin
 }
 
+/// A workspace binary of the same target directory and profile as this test (`package`'s `bin`, with `features`);
+/// built if missing, like [`urcem_bin`].
+pub fn workspace_bin(package: &str, bin: &str, features: &[&str]) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let profile_dir = exe.parent().and_then(Path::parent).unwrap().to_path_buf();
+    let path = profile_dir.join(bin);
+    if !path.is_file() {
+        let profile = profile_dir.file_name().unwrap().to_string_lossy();
+        let profile = if profile == "debug" { "dev" } else { &profile };
+        let mut cmd = Command::new(env!("CARGO"));
+        cmd.args(["build", "-p", package, "--bin", bin, "--profile", profile])
+            .env("CARGO_TARGET_DIR", profile_dir.parent().unwrap())
+            .current_dir(repo_root());
+        if !features.is_empty() {
+            cmd.args(["--features", &features.join(",")]);
+        }
+        let status = cmd.status().expect("running cargo build");
+        assert!(
+            status.success(),
+            "cargo build -p {package} --bin {bin} --profile {profile} failed"
+        );
+    }
+    assert!(path.is_file(), "{bin} not found at {}", path.display());
+    path
+}
+
+/// A loopback address of this test process's own (127.79.x.y), so servers of parallel tests never share ports.
+pub fn loopback_for_test(k: u8) -> std::net::Ipv4Addr {
+    let pid = std::process::id();
+    std::net::Ipv4Addr::new(
+        127,
+        79u8.wrapping_add(k),
+        ((pid >> 8) & 0xff) as u8,
+        ((pid & 0xff) as u8).max(1),
+    )
+}
+
+/// Waits until a TCP port accepts connections (a server child has started), at most `timeout`.
+pub fn wait_for_port(addr: std::net::SocketAddr, timeout: Duration, child: &mut ChildGuard) {
+    let t0 = Instant::now();
+    while std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).is_err() {
+        if let Some(s) = child.child().try_wait().unwrap() {
+            panic!("server exited ({s}) before listening on {addr}");
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "nothing listens on {addr} after {timeout:?}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// `<repo>/.venv/bin/python`, with a clear message when the venv is missing.
 pub fn python() -> PathBuf {
     let py = repo_root().join(".venv/bin/python");
