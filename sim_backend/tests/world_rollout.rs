@@ -349,8 +349,15 @@ fn an_approaching_obstacle_closes_in_along_the_rollout() {
     // Moving away: the current position stays occupied.
     assert!(wm.set_obstacle_motion(idx, DVec3::new(0.2, 0.0, 0.0), 0.1, 0.1));
     wm.rollout(&q, &mut out);
+    // (The swept capsule's distance is computed by the segment kernel, the static sphere's by the point kernel:
+    // equal up to f32 rounding, which depends on the vector ISA the dispatch picked.)
     for s in 0..steps {
-        assert_eq!(out.dist(s, gripper)[0], static_d[s], "step {s}");
+        let d = out.dist(s, gripper)[0];
+        assert!(
+            (d - static_d[s]).abs() < 1e-6,
+            "step {s}: {d} vs {}",
+            static_d[s]
+        );
     }
     // Bad motions are refused and change nothing; clearing makes it static again.
     assert!(!wm.set_obstacle_motion(idx, DVec3::new(f64::NAN, 0.0, 0.0), 0.1, 0.1));

@@ -909,6 +909,10 @@ pub fn seg_box(a: V3, b: V3, c: [f32; 3], rt: &Rot, h: [f32; 3]) -> L {
     fm.min(fa).min(fb)
 }
 
+/// Slack (m) on the cheap lower bounds before a pair is taken as beyond the margin: far more than the f32 rounding
+/// of the bound and of the exact kernel, so skipping never changes the capped result.
+const BOUND_SLACK: f32 = 1e-4;
+
 /// Whether `x >= m` in every lane.
 #[inline(always)]
 fn all_ge(x: L, m: L) -> bool {
@@ -1070,7 +1074,22 @@ fn rollout_impl(wm: &WorldModel, q: &QBlock, out: &mut RolloutBlock) {
                     match obs[obstacle] {
                         ObsK::Sphere { c, r } => point_seg(V3::splat(c), a, b).0 - (cr + r),
                         ObsK::Box { c, rt, h, inflate } => {
-                            seg_box(a, b, c, &rt, h) - (cr + inflate)
+                            // Midpoint lower bound (the box SDF is 1-Lipschitz): where every lane is beyond the
+                            // margin the capped result is the margin anyway, so the bisection is skipped.
+                            let mid = V3 {
+                                x: (a.x + b.x) * 0.5,
+                                y: (a.y + b.y) * 0.5,
+                                z: (a.z + b.z) * 0.5,
+                            }
+                            .sub_c(c);
+                            let lb =
+                                box_sd(mid.dot_c(rt[0]), mid.dot_c(rt[1]), mid.dot_c(rt[2]), h)
+                                    - (wm.caps[capsule].hl + cr + inflate);
+                            if all_ge(lb, margin + BOUND_SLACK) {
+                                margin
+                            } else {
+                                seg_box(a, b, c, &rt, h) - (cr + inflate)
+                            }
                         }
                         ObsK::Capsule { a: oa, b: ob, r } => {
                             seg_seg(a, b, V3::splat(oa), V3::splat(ob)) - (cr + r)
