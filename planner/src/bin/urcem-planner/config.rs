@@ -44,7 +44,7 @@ pub struct PlannerConfig {
     /// Obstacle speeds below this are noise and treated as standing still, m/s (0..=1).
     #[serde(default = "default_speed_deadband")]
     pub obstacle_speed_deadband: f64,
-    /// Obstacle speeds are clamped to this, m/s (0.1..=10).
+    /// Apparent obstacle speeds above this are tracking jumps, not motion: the estimate restarts, m/s (0.1..=10).
     #[serde(default = "default_speed_max")]
     pub obstacle_speed_max: f64,
 }
@@ -157,6 +157,6 @@ pub struct Prediction {
     pub tau_s: f64,
     /// Speeds below this are treated as standing still (measurement noise), m/s; faster ones are reduced by it.
     pub deadband: f64,
-    /// Speeds are clamped to this (a tracking jump is not a real motion), m/s.
+    /// Apparent speeds above this are tracking jumps, not motion (the estimate restarts), m/s.
     pub max_speed: f64,
 }

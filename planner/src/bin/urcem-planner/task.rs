@@ -17,6 +17,11 @@ pub struct Sequencer {
     within: bool,
 }
 
+/// Leaving a goal (to reach it again) takes this many position tolerances...
+const LEAVE: f64 = 2.0;
+/// ...or this many orientation tolerances.
+const LEAVE_ROT: f64 = 1.5;
+
 /// A change the planner must apply to its cost model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Target {
@@ -132,15 +137,24 @@ impl Sequencer {
             return None;
         }
         let (pe, re) = self.errors(tcp_p, tcp_q, object);
-        let reached = match self.kind {
-            TaskKind::Push => pe < self.pad_tolerance,
+        // Entering counts within the tolerance; leaving needs twice the position tolerance (or 1.5 times the
+        // orientation tolerance), so noise at the edge of the tolerance is not counted as reaching it again.
+        let (reached, left) = match self.kind {
+            TaskKind::Push => (pe < self.pad_tolerance, pe > LEAVE * self.pad_tolerance),
             _ => {
                 let g = &self.goals[self.index];
-                pe < g.pos_tolerance && re < g.rot_tolerance
+                (
+                    pe < g.pos_tolerance && re < g.rot_tolerance,
+                    pe > LEAVE * g.pos_tolerance || re > LEAVE_ROT * g.rot_tolerance,
+                )
             }
         };
         let entered = reached && !self.within;
-        self.within = reached;
+        if entered {
+            self.within = true;
+        } else if left {
+            self.within = false;
+        }
         if !entered {
             return None;
         }
@@ -236,6 +250,12 @@ mod tests {
         s.update(at, DQuat::IDENTITY, None, false);
         s.update(at, DQuat::IDENTITY, None, false);
         assert_eq!(s.reached(), 1, "staying at the goal counts once");
+        // Jitter across the edge of the tolerance is not leaving.
+        for k in 0..10 {
+            let x = if k % 2 == 0 { 0.011 } else { 0.009 };
+            s.update(DVec3::new(x, 0.0, 0.0), DQuat::IDENTITY, None, false);
+        }
+        assert_eq!(s.reached(), 1, "noise at the edge of the tolerance");
         s.update(away, DQuat::IDENTITY, None, false);
         s.update(at, DQuat::IDENTITY, None, false);
         assert_eq!(s.reached(), 2, "back at the goal after backing off");
