@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context as _;
 use shm_types::clock::monotonic_ns;
 use shm_types::ipc::{Domain, Publisher};
-use shm_types::{Frame, JointState, MocapFrame};
+use shm_types::{Frame, JointState, MocapFrame, VelocitySegment};
 
 use crate::ops::codec::{self, from_bytes};
 use crate::ops::reader;
@@ -33,6 +33,18 @@ pub struct Args {
     /// Also republish the recorded JointStates (no urcem-servo may run in the domain).
     #[arg(long)]
     pub joint_states: bool,
+    /// Re-run the recorded planner in lock step and compare: publish each JointState a recorded segment was
+    /// planned from (recorded stamps kept, after every MocapFrame stamped at or before it), wait for the planner's
+    /// segment, and compare it with the recorded one field by field. Needs `--joint-states` and an urcem-planner
+    /// started in the domain with `--recorded-clock` and the recorded run's scene, seed and threads.
+    #[arg(long, requires = "joint_states")]
+    pub lockstep: bool,
+    /// With --lockstep: seconds to wait for each segment before counting it missing.
+    #[arg(long, default_value_t = 5.0)]
+    pub segment_timeout: f64,
+    /// Print one JSON object with the statistics on stdout.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// One frame to send. Boxing the large variant would allocate per frame; a replay holds few at a time.
@@ -52,8 +64,8 @@ impl Item {
     }
 }
 
-/// What a replay sent.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// What a replay sent (and, in lock step, how the re-run planner compared).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
 pub struct ReplayStats {
     /// MocapFrames republished.
     pub mocap: u64,
@@ -61,6 +73,14 @@ pub struct ReplayStats {
     pub joint_states: u64,
     /// Whether a signal stopped it early.
     pub interrupted: bool,
+    /// Lock step: recorded segments compared with the re-run planner's.
+    pub segments_compared: u64,
+    /// Lock step: segments identical in every field but the publish stamp (bit for bit).
+    pub segments_identical: u64,
+    /// Lock step: recorded segments the re-run planner did not answer within the timeout.
+    pub segments_missing: u64,
+    /// Lock step: the first difference found, if any.
+    pub first_difference: Option<String>,
 }
 
 fn republish<F: Frame>(p: &mut Publisher<F>, mut f: F) -> anyhow::Result<()> {
@@ -135,6 +155,17 @@ pub fn replay(args: &Args) -> anyhow::Result<ReplayStats> {
         None
     };
 
+    if args.lockstep {
+        return lockstep(
+            args,
+            &rec,
+            &items,
+            &node,
+            &mut pub_mocap,
+            pub_js.as_mut(),
+            &stop,
+        );
+    }
     let rec0 = items[0].stamp();
     let start = Instant::now();
     let mut stats = ReplayStats::default();
@@ -168,9 +199,207 @@ pub fn replay(args: &Args) -> anyhow::Result<ReplayStats> {
     Ok(stats)
 }
 
+/// The lock-step re-run (`--lockstep`): see [`Args::lockstep`].
+fn lockstep(
+    args: &Args,
+    rec: &reader::Recording,
+    items: &[Item],
+    node: &shm_types::ipc::Node,
+    pub_mocap: &mut Publisher<MocapFrame>,
+    pub_js: Option<&mut Publisher<JointState>>,
+    stop: &StopFlag,
+) -> anyhow::Result<ReplayStats> {
+    let pub_js = pub_js.context("--lockstep needs --joint-states")?;
+    if !(args.segment_timeout > 0.0 && args.segment_timeout <= 600.0) {
+        anyhow::bail!(
+            "--segment-timeout {}: allowed range is (0, 600] s",
+            args.segment_timeout
+        );
+    }
+    let mut recorded: Vec<VelocitySegment> = Vec::new();
+    for m in rec.topic(&codec::topic::<VelocitySegment>()) {
+        if let Ok(f) = from_bytes::<VelocitySegment>(&m.data) {
+            recorded.push(f);
+        }
+    }
+    recorded.sort_by_key(|s| s.header.seq);
+    if recorded.is_empty() {
+        anyhow::bail!(
+            "{} has no VelocitySegment: nothing to compare",
+            args.file.display()
+        );
+    }
+    // The re-run planner numbers its segments from 0 like the recorded one did; a gap would desynchronise which
+    // segment a recorded JointState says the servo follows.
+    if let Some((k, s)) = recorded
+        .iter()
+        .enumerate()
+        .find(|(k, s)| s.header.seq != *k as u64)
+    {
+        anyhow::bail!(
+            "{}: the recorded segments are not numbered 0, 1, 2, ... (segment {k} has seq {}): the recording              started after the planner, or the recorder dropped segments; a lock-step comparison needs them all",
+            args.file.display(),
+            s.header.seq
+        );
+    }
+    for (key, v) in rec
+        .metadata
+        .get("urcem.recorder_stats")
+        .into_iter()
+        .flatten()
+    {
+        if key.starts_with("dropped") && v != "0" {
+            tracing::warn!(
+                "the recorder dropped {v} frames of {}: the re-run may differ",
+                &key["dropped".len()..]
+            );
+        }
+    }
+    let joint: std::collections::HashMap<u64, JointState> = items
+        .iter()
+        .filter_map(|i| match i {
+            Item::Joint(j) => Some((j.header.seq, *j)),
+            Item::Mocap(_) => None,
+        })
+        .collect();
+    let mocap: Vec<&MocapFrame> = items
+        .iter()
+        .filter_map(|i| match i {
+            Item::Mocap(m) => Some(m),
+            Item::Joint(_) => None,
+        })
+        .collect();
+    let mut seg_sub = node
+        .subscriber_with_buffer::<VelocitySegment>(64)
+        .context("subscribing to the re-run planner's segments")?;
+    let timeout = Duration::from_secs_f64(args.segment_timeout);
+    let mut stats = ReplayStats::default();
+    let mut next_mocap = 0usize;
+    for want in &recorded {
+        if stop.is_set() {
+            stats.interrupted = true;
+            break;
+        }
+        let Some(js) = joint.get(&want.planned_from) else {
+            anyhow::bail!(
+                "{}: segment {} was planned from JointState {}, which is not in the recording",
+                args.file.display(),
+                want.header.seq,
+                want.planned_from
+            );
+        };
+        while next_mocap < mocap.len() && mocap[next_mocap].header.stamp_ns <= js.header.stamp_ns {
+            pub_mocap
+                .publish_raw(mocap[next_mocap])
+                .map_err(|e| anyhow::anyhow!("publishing MocapFrame: {e}"))?;
+            stats.mocap += 1;
+            next_mocap += 1;
+        }
+        pub_js
+            .publish_raw(js)
+            .map_err(|e| anyhow::anyhow!("publishing JointState: {e}"))?;
+        stats.joint_states += 1;
+        stats.segments_compared += 1;
+        let deadline = Instant::now() + timeout;
+        let got = loop {
+            if let Some(s) = seg_sub.next_frame()?
+                && s.planned_from == js.header.seq
+            {
+                break Some(s);
+            }
+            if Instant::now() >= deadline || stop.is_set() {
+                break None;
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        };
+        match got {
+            None => {
+                stats.segments_missing += 1;
+                if stats.first_difference.is_none() {
+                    stats.first_difference = Some(format!(
+                        "segment {}: no answer from the planner within {:.1} s (is urcem-planner running in                          domain `{}` with --recorded-clock?)",
+                        want.header.seq, args.segment_timeout, args.domain
+                    ));
+                }
+                if stats.segments_missing >= 3 && stats.segments_identical == 0 {
+                    anyhow::bail!("{}", stats.first_difference.clone().unwrap_or_default());
+                }
+            }
+            Some(s) => match segment_difference(want, &s) {
+                None => stats.segments_identical += 1,
+                Some(d) => {
+                    if stats.first_difference.is_none() {
+                        stats.first_difference = Some(format!("segment {}: {d}", want.header.seq));
+                    }
+                }
+            },
+        }
+    }
+    Ok(stats)
+}
+
+/// The first field in which two segments differ (bit for bit; the publish stamp is the re-run's own and is not
+/// compared).
+fn segment_difference(a: &VelocitySegment, b: &VelocitySegment) -> Option<String> {
+    let scalar = [
+        ("seq", a.header.seq, b.header.seq),
+        ("t0_ns", a.t0_ns, b.t0_ns),
+        ("dt_ns", a.dt_ns, b.dt_ns),
+        ("n", u64::from(a.n), u64::from(b.n)),
+        ("planned_from", a.planned_from, b.planned_from),
+        (
+            "planned_from_stamp_ns",
+            a.planned_from_stamp_ns,
+            b.planned_from_stamp_ns,
+        ),
+        ("cost", a.cost.to_bits(), b.cost.to_bits()),
+    ];
+    for (name, x, y) in scalar {
+        if x != y {
+            return Some(format!("{name}: recorded {x}, re-run {y}"));
+        }
+    }
+    for (name, x, y) in [
+        ("q", &a.q, &b.q),
+        ("qd", &a.qd, &b.qd),
+        ("qdd", &a.qdd, &b.qdd),
+    ] {
+        for k in 0..a.n as usize {
+            for j in 0..6 {
+                if x[k][j].to_bits() != y[k][j].to_bits() {
+                    return Some(format!(
+                        "{name}[{k}][{j}]: recorded {}, re-run {}",
+                        x[k][j], y[k][j]
+                    ));
+                }
+            }
+        }
+    }
+    None
+}
+
 /// `urcem replay`.
 pub fn run(args: Args) -> anyhow::Result<u8> {
     let s = replay(&args)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&s)?);
+        return Ok(if s.interrupted {
+            130
+        } else {
+            exit_code(&args, &s)
+        });
+    }
+    if args.lockstep {
+        println!(
+            "lock step: {} of {} segments identical to the recording, {} missing{}",
+            s.segments_identical,
+            s.segments_compared,
+            s.segments_missing,
+            s.first_difference
+                .as_deref()
+                .map_or(String::new(), |d| format!("; first difference: {d}"))
+        );
+    }
     println!(
         "replayed {} MocapFrames and {} JointStates from {} into domain `{}`{}",
         s.mocap,
@@ -179,5 +408,18 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         args.domain,
         if s.interrupted { " (interrupted)" } else { "" }
     );
-    Ok(if s.interrupted { 130 } else { 0 })
+    Ok(if s.interrupted {
+        130
+    } else {
+        exit_code(&args, &s)
+    })
+}
+
+/// 0, or 1 when a lock-step comparison found a difference.
+fn exit_code(args: &Args, s: &ReplayStats) -> u8 {
+    if args.lockstep && s.segments_identical != s.segments_compared {
+        1
+    } else {
+        0
+    }
 }

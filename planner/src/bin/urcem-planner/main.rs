@@ -9,6 +9,7 @@ mod config;
 mod mocap;
 mod task;
 
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -50,6 +51,10 @@ struct Cli {
     /// Rollout threads, overriding the config's `threads`.
     #[arg(long)]
     threads: Option<usize>,
+    /// Re-running a recording (`urcem replay --joint-states --lockstep`): the JointStates keep their recorded
+    /// stamps, so they are not checked for staleness against the wall clock. Never use it with a live servo.
+    #[arg(long)]
+    recorded_clock: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -119,8 +124,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let domain = Domain::new(&cfg.domain)?;
     let node = domain.node("urcem-planner")?;
     let mut js_sub = node.subscriber::<JointState>()?;
-    let mut mocap_sub = node.subscriber::<MocapFrame>()?;
+    let mut mocap_sub = node.subscriber_with_buffer::<MocapFrame>(MOCAP_QUEUE)?;
     let mut task_sub = node.subscriber::<TaskCommand>()?;
+    // Mocap frames received but stamped after the state being planned from: they belong to a later tick.
+    let mut mocap_pending: VecDeque<MocapFrame> = VecDeque::with_capacity(MOCAP_QUEUE);
+    let mut task_pending: Option<TaskCommand> = None;
     let mut seg_pub = node.publisher::<VelocitySegment>()?;
     let mut status_pub = node.publisher::<PlannerStatus>()?;
 
@@ -134,7 +142,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         dt = planner.dt(), iterations = planner.config().iterations, threads = cfg.threads, seed = planner.config().seed,
         "planner ready"
     );
-    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+    let notifier =
+        shm_types::sd_notify::Notifier::from_env().context("connecting to NOTIFY_SOCKET")?;
+    let _ = notifier.ready();
 
     let term_slots: Vec<Option<usize>> = planner
         .term_names()
@@ -154,24 +164,43 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         js_sub.wait(Duration::from_millis(50))?;
         let now = monotonic_ns();
         if now - last_watchdog > 1_000_000_000 {
-            let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+            let _ = notifier.watchdog();
             last_watchdog = now;
         }
-        if let Some(m) = mocap_sub.latest()? {
-            links.apply(&mut planner, &m);
+        // The state first, then the mocap frames and task commands: a tick folds in exactly the frames stamped at
+        // or before the state it plans from, in order (later ones wait for the next tick). What a tick sees is
+        // then a function of the recorded frames alone, which makes a recording replayable bit for bit.
+        let js = js_sub.latest()?;
+        while let Some(m) = mocap_sub.next_frame()? {
+            if mocap_pending.len() == MOCAP_QUEUE {
+                // Not ticking (no state) while mocap streams on: keep the newest frames.
+                mocap_pending.pop_front();
+            }
+            mocap_pending.push_back(m);
         }
-        let invalid = links.expire(&mut planner, now, mocap_timeout_ns);
         if let Some(t) = task_sub.latest()? {
-            apply_task(&mut planner, &mut seq, &t);
+            task_pending = Some(t);
         }
-        let Some(js) = js_sub.latest()? else { continue };
+        let Some(js) = js else { continue };
         let superseded = js_sub.stats().superseded;
         status.skipped += superseded - last_superseded;
         last_superseded = superseded;
         let now = monotonic_ns();
-        if now.saturating_sub(js.header.stamp_ns) > stale_ns {
+        if !cli.recorded_clock && now.saturating_sub(js.header.stamp_ns) > stale_ns {
             status.skipped += 1;
             continue;
+        }
+        let t_state = js.header.stamp_ns;
+        while let Some(m) = mocap_pending.front() {
+            if m.header.stamp_ns > t_state {
+                break;
+            }
+            links.apply(&mut planner, m);
+            mocap_pending.pop_front();
+        }
+        let invalid = links.expire(&mut planner, t_state, mocap_timeout_ns);
+        if let Some(t) = task_pending.take_if(|t| t.header.stamp_ns <= t_state) {
+            apply_task(&mut planner, &mut seq, &t);
         }
         let servo = ServoState::from_u32(js.servo_state);
         if !matches!(servo, Some(ServoState::Following) | Some(ServoState::Ready)) {
@@ -267,6 +296,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// Mocap frames held between ticks (the stream runs at up to a few hundred Hz; a tick comes every 8 ms).
+const MOCAP_QUEUE: usize = 32;
 
 fn finite_or(v: f64, cap: f64) -> f64 {
     if v.is_finite() {
