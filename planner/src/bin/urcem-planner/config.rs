@@ -66,7 +66,7 @@ fn default_threads() -> usize {
     2
 }
 fn default_lead_ms() -> f64 {
-    8.0
+    4.0
 }
 fn default_stale_ms() -> f64 {
     50.0
