@@ -28,17 +28,18 @@ use procs::{Proc, binary, spawn, wait_for_port};
 use summary::DemoSummary;
 
 /// The scenarios the demo knows (DESIGN §10).
-pub const SCENARIOS: [&str; 4] = [
+pub const SCENARIOS: [&str; 5] = [
     "collision_avoidance",
     "push",
     "moving_obstacle",
     "offline_wall",
+    "reaction",
 ];
 
 /// Arguments of `urcem demo`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Scenario: collision_avoidance, push, moving_obstacle or offline_wall (or a path to a scene TOML).
+    /// Scenario: collision_avoidance, push, moving_obstacle, offline_wall or reaction (or a path to a scene TOML).
     #[arg(long, default_value = "collision_avoidance")]
     pub scenario: String,
     /// Give up after this many seconds (default: per scenario).
@@ -93,7 +94,7 @@ pub fn config_dir() -> anyhow::Result<PathBuf> {
     )
 }
 
-fn scene_path(scenario: &str) -> anyhow::Result<PathBuf> {
+pub fn scene_path(scenario: &str) -> anyhow::Result<PathBuf> {
     let p = Path::new(scenario);
     if p.extension().is_some_and(|e| e == "toml") {
         return Ok(p.to_path_buf());
@@ -115,6 +116,7 @@ fn default_duration(scene: &Scene) -> f64 {
         "push" => 150.0,
         "moving_obstacle" => 30.0,
         "offline_wall" => 25.0,
+        "reaction" => 30.0,
         _ => 60.0,
     }
 }
@@ -237,6 +239,12 @@ fn mocap_config(scene: &Scene, domain: &str, addr: Ipv4Addr, natnet_port: u16) -
 }
 
 pub fn run(args: Args) -> anyhow::Result<u8> {
+    let summary = run_summary(&args)?;
+    Ok(if summary.success { 0 } else { 1 })
+}
+
+/// Runs the demo and returns its summary (also printed, and written to `--out`/summary.json and `--json`).
+pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
     let scene_file = scene_path(&args.scenario)?;
     let scene = Scene::load(&scene_file)?;
     let scene_file = std::fs::canonicalize(&scene_file)?;
@@ -368,11 +376,21 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let t0_ns = monotonic_ns();
     let started = Instant::now();
     let mut mon = Monitor::new(&node, &scene, t0_ns)?;
+    // An obstacle that keeps coming back (a repeating motion): the run lasts its whole duration.
+    let continuous = scene
+        .obstacles
+        .iter()
+        .any(|o| o.motion.as_ref().is_some_and(|m| m.repeat));
     let n_goals = match scene.task.kind {
         TaskKind::Push => scene.task.push.as_ref().map_or(0, |p| p.pads.len()),
         TaskKind::Offline => 1,
         // Holding one goal: reach it, and reach it again after backing off from the obstacle.
-        _ if scene.task.goals.len() == 1 && scene.obstacles.iter().any(|o| o.motion.is_some()) => 2,
+        _ if scene.task.goals.len() == 1
+            && !continuous
+            && scene.obstacles.iter().any(|o| o.motion.is_some()) =>
+        {
+            2
+        }
         _ => scene.task.goals.len(),
     };
     let mut offline_state = OfflineState::default();
@@ -381,15 +399,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     } else {
         None
     };
-    let motion_end = scene
-        .obstacles
-        .iter()
-        .filter_map(|o| {
-            o.motion
-                .as_ref()
-                .and_then(|m| m.waypoints.last().map(|w| w.t))
-        })
-        .fold(0.0_f64, f64::max);
+    // Holding a goal against a moving obstacle: the obstacle leaves when its last motion begins; reaching the goal
+    // after that counts as the return (the first reach is the approach).
+    let holding = n_goals == 2 && scene.task.goals.len() == 1;
+    let t_return = return_time(&scene);
     let mut last_line = Instant::now();
     let mut failure: Option<String> = None;
     let mut planner_killed = false;
@@ -476,9 +489,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         }
         let done = match scene.task.kind {
             TaskKind::Offline => offline_state.reached(&scene, &mon),
-            _ if n_goals == 2 && scene.task.goals.len() == 1 => {
-                mon.goals.len() >= 2 && t > motion_end
-            }
+            _ if holding => mon.goals.iter().any(|g| g.index >= 1 && g.t >= t_return),
+            _ if continuous => false,
             _ => mon.goals.len() >= n_goals,
         };
         if done {
@@ -488,7 +500,9 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             break;
         }
         if t > duration {
-            failure = Some(format!("not done within {duration:.0} s"));
+            if !continuous {
+                failure = Some(format!("not done within {duration:.0} s"));
+            }
             break;
         }
     }
@@ -501,6 +515,9 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     mon.poll()?;
     stack.stop_all();
 
+    if holding {
+        mon.goals = holding_goals(&mon.goals, t_return);
+    }
     let mut summary = DemoSummary::from_monitor(&scene.name, n_goals, &mon, elapsed, args.seed);
     // Monitor times count from the monitor's start (t0_ns), the loop's from `started`: the same instant to within
     // a millisecond.
@@ -561,7 +578,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         None => {}
     }
     std::io::stdout().flush()?;
-    Ok(if summary.success { 0 } else { 1 })
+    Ok(summary)
 }
 
 fn status_line(m: &Monitor, t: f64, n_goals: usize) {
@@ -687,4 +704,43 @@ impl OfflineState {
                 .acos();
         pe < g.pos_tolerance && re < g.rot_tolerance
     }
+}
+
+/// When the scene's moving obstacles start their last motion (s on the stand-in's clock, which starts a little
+/// before the demo's, so a time on the demo's clock at or after this is after it); infinite without one.
+fn return_time(scene: &Scene) -> f64 {
+    let starts: Vec<f64> = scene
+        .obstacles
+        .iter()
+        .filter_map(|o| o.motion.as_ref())
+        .filter(|m| !m.repeat)
+        .filter_map(|m| {
+            m.waypoints
+                .windows(2)
+                .filter(|w| w[0].position != w[1].position)
+                .map(|w| w[0].t)
+                .next_back()
+        })
+        .collect();
+    starts.into_iter().reduce(f64::max).unwrap_or(f64::INFINITY)
+}
+
+/// The two goals of holding against an obstacle: the first reach, and the first reach at or after `t_return`.
+fn holding_goals(events: &[monitor::GoalEvent], t_return: f64) -> Vec<monitor::GoalEvent> {
+    let first = events.iter().min_by(|a, b| a.t.total_cmp(&b.t)).copied();
+    let back = events
+        .iter()
+        .filter(|g| g.t >= t_return)
+        .min_by(|a, b| a.t.total_cmp(&b.t))
+        .copied();
+    [first, back]
+        .into_iter()
+        .enumerate()
+        .filter_map(|(k, g)| {
+            g.map(|g| monitor::GoalEvent {
+                index: k as u32,
+                t: g.t,
+            })
+        })
+        .collect()
 }

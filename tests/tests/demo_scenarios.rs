@@ -3,8 +3,10 @@
 //!
 //! They need every workspace binary built in the same profile as the tests (`scripts/test` builds them first).
 
+use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::Command;
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 use serde_json::Value;
 
@@ -116,4 +118,234 @@ fn killed_planner_stops_the_arm_smoothly_and_motion_resumes_after_restart() {
     );
     assert_eq!(v["protective_stops"], 0);
     assert_eq!(v["collisions"], 0);
+}
+
+#[test]
+fn push_brings_the_ball_to_every_pad() {
+    let (code, v) = demo("push", &["--scenario", "push", "--no-record"]);
+    let pads = reached(&v);
+    assert!(!pads.is_empty(), "the push scene has pads");
+    assert_eq!(pads, vec![true; pads.len()], "the ball reached every pad");
+    assert_eq!(v["collisions"], 0);
+    assert_eq!(v["protective_stops"], 0);
+    assert_eq!(code, 0, "exit code 0 on success");
+}
+
+/// The moving-obstacle scenario, judged as the issue asks: clearance above zero throughout, the goal reached, and
+/// reached again after the obstacle has left.
+fn check_moving_obstacle(v: &Value) {
+    assert!(
+        f(v, "min_clearance_m") > 0.0,
+        "true clearance stayed above zero"
+    );
+    assert_eq!(v["collisions"], 0);
+    assert_eq!(v["protective_stops"], 0);
+    assert_eq!(
+        reached(v),
+        vec![true, true],
+        "the goal is reached, and reached again after the obstacle left"
+    );
+    assert!(v["success"].as_bool().unwrap());
+}
+
+#[test]
+fn moving_obstacle_keeps_clear_returns_and_repeats_with_the_same_seed() {
+    let (code, a) = demo("mo-a", &["--scenario", "moving_obstacle", "--seed", "7"]);
+    check_moving_obstacle(&a);
+    assert_eq!(code, 0);
+    // The recording of the run reads back with an independent reader (Python `mcap`), every channel with a schema.
+    let rec = std::env::temp_dir()
+        .join(format!("urcem-e2e-mo-a-{}", std::process::id()))
+        .join("run.mcap");
+    let py = Command::new(repo().join(".venv/bin/python"))
+        .args([
+            "-c",
+            "import sys, json\nfrom mcap.reader import make_reader\n\
+             r = make_reader(open(sys.argv[1], 'rb'))\ns = r.get_summary()\n\
+             counts = {}\n\
+             for schema, channel, message in r.iter_messages():\n\
+             \x20   counts[channel.topic] = counts.get(channel.topic, 0) + 1\n\
+             print(json.dumps({'counts': counts, 'schemas': [x.name for x in s.schemas.values()]}))",
+        ])
+        .arg(&rec)
+        .output()
+        .expect("running the Python mcap reader (scripts/setup-venv.sh installs it)");
+    assert!(
+        py.status.success(),
+        "the demo's recording {} does not read back: {}",
+        rec.display(),
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let r: Value = serde_json::from_slice(&py.stdout).unwrap();
+    for topic in [
+        "/urcem/joint_state",
+        "/urcem/segment",
+        "/urcem/mocap",
+        "/urcem/status/planner",
+    ] {
+        assert!(
+            r["counts"][topic].as_u64().unwrap_or(0) > 0,
+            "no {topic} in the demo's recording: {r}"
+        );
+    }
+    // Same seed, same scenario: the same summary. The processes run live against the wall clock on a shared
+    // machine (which servo tick a plan lands on varies by scheduling), so "the same" is the same outcome with
+    // times and distances within what one servo period of scheduling jitter can change.
+    let (_, b) = demo(
+        "mo-b",
+        &[
+            "--scenario",
+            "moving_obstacle",
+            "--seed",
+            "7",
+            "--no-record",
+        ],
+    );
+    check_moving_obstacle(&b);
+    assert_eq!(a["seed"], b["seed"]);
+    assert_eq!(reached(&a), reached(&b));
+    for (ga, gb) in a["goals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(b["goals"].as_array().unwrap())
+    {
+        let (ta, tb) = (f(ga, "at_s"), f(gb, "at_s"));
+        assert!(
+            (ta - tb).abs() < 1.0,
+            "goal times differ between two runs with the same seed: {ta} s vs {tb} s"
+        );
+    }
+    let (ca, cb) = (f(&a, "min_clearance_m"), f(&b, "min_clearance_m"));
+    assert!(
+        (ca - cb).abs() < 0.01,
+        "minimum clearance differs between two runs with the same seed: {ca} m vs {cb} m"
+    );
+}
+
+#[test]
+fn killed_mocap_makes_the_planner_conservative_and_nothing_collides() {
+    // At 8.5 s the sphere sits between the arm and its goal; from then on the planner only knows its last pose,
+    // and after the mocap timeout treats it as invalid (inflated).
+    let (_, v) = demo(
+        "kill-mocap",
+        &[
+            "--scenario",
+            "moving_obstacle",
+            "--no-record",
+            "--duration",
+            "16",
+            "--kill-mocap-at",
+            "8.5",
+        ],
+    );
+    assert_eq!(v["collisions"], 0, "nothing collides with stale mocap");
+    assert_eq!(v["protective_stops"], 0);
+    assert!(f(&v, "min_clearance_m") > 0.0);
+    assert!(
+        v["invalid_obstacles_max"].as_u64().unwrap() >= 1,
+        "the planner treated the stale obstacle as invalid: {v}"
+    );
+}
+
+#[test]
+fn reaction_bench_measures_reactions_without_collision() {
+    let out = std::env::temp_dir().join(format!("urcem-e2e-reaction-{}", std::process::id()));
+    let o = Command::new(urcem())
+        .args(["bench", "reaction", "--duration", "16", "--json", "--out"])
+        .arg(&out)
+        .current_dir(repo())
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("running urcem bench reaction");
+    let text = String::from_utf8_lossy(&o.stdout);
+    eprintln!("{text}");
+    let v: Value = serde_json::from_str(text.trim())
+        .unwrap_or_else(|e| panic!("bench reaction printed no JSON ({e}): {text}"));
+    assert!(
+        v["reactions"].as_u64().unwrap() >= 2,
+        "the sphere comes next to the gripper every 4.5 s: {v}"
+    );
+    for k in [
+        "median_ms",
+        "p99_ms",
+        "max_ms",
+        "replan_median_ms",
+        "replan_max_ms",
+    ] {
+        let x = f(&v, k);
+        assert!(x > 0.0 && x.is_finite(), "{k} = {x}");
+    }
+    assert!(f(&v, "median_ms") <= f(&v, "p99_ms") && f(&v, "p99_ms") <= f(&v, "max_ms"));
+    // The reaction includes the replan: its first command cannot come before a plan that saw the obstacle.
+    assert!(f(&v, "replan_max_ms") <= f(&v, "max_ms") + 1e-9);
+    assert_eq!(v["collisions"], 0);
+    assert_eq!(o.status.code(), Some(0));
+}
+
+#[test]
+fn replaying_a_recorded_demo_into_a_fresh_planner_gives_the_same_segments() {
+    // Record a run of the moving-obstacle scenario (mocap frames, joint states, segments).
+    let (_, v) = demo("rec", &["--scenario", "moving_obstacle", "--duration", "8"]);
+    assert!(v["planner_ticks"].as_u64().unwrap() > 100, "{v}");
+    let out = std::env::temp_dir().join(format!("urcem-e2e-rec-{}", std::process::id()));
+    let rec = out.join("run.mcap");
+    assert!(rec.is_file(), "the demo recorded {}", rec.display());
+    // A fresh planner with the run's config (scene, seed, threads) in a domain of its own, on the recorded clock.
+    let domain = format!("e2ereplay{}", std::process::id());
+    let mut planner = Command::new(bin_dir().join("urcem-planner"))
+        .arg("--config")
+        .arg(out.join("planner.toml"))
+        .args(["--domain", &domain, "--recorded-clock"])
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("starting urcem-planner");
+    let stderr = planner.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if line.contains("planner ready") {
+                let _ = tx.send(());
+            }
+        }
+    });
+    let ready = rx.recv_timeout(Duration::from_secs(30));
+    if ready.is_err() {
+        let _ = planner.kill();
+        panic!("the fresh urcem-planner did not get ready");
+    }
+    let o = Command::new(urcem())
+        .arg("replay")
+        .arg(&rec)
+        .args([
+            "--domain",
+            &domain,
+            "--joint-states",
+            "--lockstep",
+            "--json",
+        ])
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("running urcem replay");
+    let _ = planner.kill();
+    let _ = planner.wait();
+    let text = String::from_utf8_lossy(&o.stdout);
+    let r: Value = serde_json::from_str(text.trim()).unwrap_or_else(|e| {
+        panic!(
+            "urcem replay printed no JSON ({e}): {text} {}",
+            String::from_utf8_lossy(&o.stderr)
+        )
+    });
+    eprintln!("{r}");
+    let compared = r["segments_compared"].as_u64().unwrap();
+    assert!(compared > 100, "{r}");
+    assert_eq!(r["segments_missing"], 0, "{r}");
+    assert_eq!(
+        r["segments_identical"].as_u64().unwrap(),
+        compared,
+        "every re-planned segment is the recorded one, bit for bit: {r}"
+    );
+    assert_eq!(o.status.code(), Some(0));
 }

@@ -45,6 +45,8 @@ pub struct Monitor {
     world: WorldModel,
     scene: Scene,
     obstacle_pose: Vec<Iso>,
+    /// Per obstacle: measurement time (ns) of its pose and its estimated velocity (m/s).
+    obstacle_motion: Vec<(u64, DVec3)>,
     /// Obstacles with a mocap body: (obstacle index, body name).
     tracked: Vec<(usize, String)>,
     recent_segments: VecDeque<VelocitySegment>,
@@ -58,6 +60,8 @@ pub struct Monitor {
     pub servo_period_err_us: Vec<f64>,
     /// Reaction latencies, ms.
     pub reaction_ms: Vec<f64>,
+    /// Per reaction: ms from the intruding mocap frame to the first command from a plan that had seen it.
+    pub replan_ms: Vec<f64>,
     /// Protective stops seen (safety_mode transitions to 3).
     pub protective_stops: u32,
     /// JointStates with true clearance < 0.
@@ -72,6 +76,9 @@ pub struct Monitor {
     pub cmd_speed: Vec<(f64, f64)>,
     /// Latest planner status.
     pub last_planner: Option<PlannerStatus>,
+    /// Most obstacles the planner treated as invalid (stale or untracked mocap) in one tick after the first valid
+    /// frame of every tracked body.
+    pub invalid_obstacles_max: u32,
     /// Latest servo status.
     pub last_servo: Option<ServoStatus>,
     /// Latest joint state.
@@ -86,7 +93,14 @@ pub struct Monitor {
     in_collision: bool,
     /// A mocap frame put an obstacle into the plan being followed at this time (ns), waiting for the reaction.
     pending_reaction: Option<u64>,
-    obstacle_in_path: bool,
+    /// Every tracked obstacle's body has been seen valid at least once (before that the planner holds them as
+    /// invalid by design, which is not a fault).
+    all_tracked_seen: bool,
+    seen_tracked: Vec<bool>,
+    /// A new reaction measurement may start (see `on_mocap`).
+    reaction_armed: bool,
+    /// The plan the obstacle moved into, while its reaction is pending.
+    intruded_plan: Option<Box<VelocitySegment>>,
 }
 
 impl std::fmt::Debug for Monitor {
@@ -100,12 +114,13 @@ impl std::fmt::Debug for Monitor {
 impl Monitor {
     /// Subscribes to every topic of the demo's domain.
     pub fn new(node: &Node, scene: &Scene, t0_ns: u64) -> anyhow::Result<Self> {
-        let tracked = scene
+        let tracked: Vec<(usize, String)> = scene
             .obstacles
             .iter()
             .enumerate()
             .filter_map(|(i, o)| o.mocap_body.clone().map(|b| (i, b)))
             .collect();
+        let n_tracked = tracked.len();
         Ok(Self {
             js: node.subscriber_with_buffer(64)?,
             planner: node.subscriber_with_buffer(64)?,
@@ -115,6 +130,7 @@ impl Monitor {
             t0_ns,
             world: WorldModel::new(scene),
             obstacle_pose: scene.obstacles.iter().map(|o| o.pose).collect(),
+            obstacle_motion: vec![(0, DVec3::ZERO); scene.obstacles.len()],
             scene: scene.clone(),
             tracked,
             recent_segments: VecDeque::with_capacity(64),
@@ -123,6 +139,7 @@ impl Monitor {
             planner_tick_ms: Vec::new(),
             servo_period_err_us: Vec::new(),
             reaction_ms: Vec::new(),
+            replan_ms: Vec::new(),
             protective_stops: 0,
             max_cmd_accel: 0.0,
             max_cmd_vel: 0.0,
@@ -138,7 +155,11 @@ impl Monitor {
             last_safety: 1,
             in_collision: false,
             pending_reaction: None,
-            obstacle_in_path: false,
+            all_tracked_seen: false,
+            reaction_armed: true,
+            intruded_plan: None,
+            seen_tracked: vec![false; n_tracked],
+            invalid_obstacles_max: 0,
         })
     }
 
@@ -174,6 +195,9 @@ impl Monitor {
                     });
                 }
             }
+            if self.all_tracked_seen {
+                self.invalid_obstacles_max = self.invalid_obstacles_max.max(p.invalid_obstacles);
+            }
             self.last_planner = Some(p);
         }
         while let Some(s) = self.servo.next_frame()? {
@@ -189,6 +213,20 @@ impl Monitor {
     }
 
     fn on_mocap(&mut self, m: &MocapFrame) {
+        // Reaction latency: a frame that moves a tracked obstacle into the plan being followed (the same plan
+        // was clear of where the obstacle was before this frame) starts one measurement.
+        // Hovering at the edge of the safety distance (the obstacle sitting next to the arm, the plans grazing it)
+        // starts none: a measurement needs the followed plan to have been clearly out of the obstacle's way
+        // (REARM_M beyond the safety distance) since the last one.
+        let padding = self.scene.collision.padding;
+        let plan = if self.tracked.is_empty() || self.pending_reaction.is_some() {
+            None
+        } else {
+            self.current_plan()
+        };
+        let was_in_path = plan
+            .as_ref()
+            .is_some_and(|seg| self.plan_within(seg, padding));
         for b in m.bodies() {
             if !b.is_valid() {
                 continue;
@@ -196,8 +234,15 @@ impl Monitor {
             let name = b.name_str();
             let pos = DVec3::from_array(b.pos);
             let quat = DQuat::from_xyzw(b.quat[1], b.quat[2], b.quat[3], b.quat[0]).normalize();
-            if let Some((i, _)) = self.tracked.iter().find(|(_, n)| n == name) {
-                self.obstacle_pose[*i] = Iso::from_pos_quat(pos, quat);
+            if let Some(k) = self.tracked.iter().position(|(_, n)| n == name) {
+                let i = self.tracked[k].0;
+                self.seen_tracked[k] = true;
+                self.all_tracked_seen = self.seen_tracked.iter().all(|s| *s);
+                let t = m.header.stamp_ns.saturating_sub(b.age_ns);
+                let (t0, v0) = self.obstacle_motion[i];
+                let v = obstacle_velocity(t0, self.obstacle_pose[i].pos, v0, t, pos);
+                self.obstacle_motion[i] = (t, v);
+                self.obstacle_pose[i] = Iso::from_pos_quat(pos, quat);
                 self.obstacle_trail.push((pos.x, pos.y));
             }
             if let Some(i) = self
@@ -211,17 +256,15 @@ impl Monitor {
                     .push((self.secs(m.header.stamp_ns), pos.x, pos.y));
             }
         }
-        // Reaction latency: the first frame that puts a tracked obstacle into the plan being followed.
-        if self.tracked.is_empty() {
-            return;
+        if let Some(seg) = plan {
+            if self.reaction_armed && !was_in_path && self.plan_within(&seg, padding) {
+                self.pending_reaction = Some(m.header.stamp_ns);
+                self.intruded_plan = Some(Box::new(seg));
+                self.reaction_armed = false;
+            } else if !self.reaction_armed && !self.plan_within(&seg, padding + REARM_M) {
+                self.reaction_armed = true;
+            }
         }
-        let in_path = self
-            .current_plan()
-            .is_some_and(|seg| self.plan_hits_tracked(&seg));
-        if in_path && !self.obstacle_in_path && self.pending_reaction.is_none() {
-            self.pending_reaction = Some(m.header.stamp_ns);
-        }
-        self.obstacle_in_path = in_path;
     }
 
     /// The segment the servo follows now.
@@ -234,25 +277,67 @@ impl Monitor {
             .copied()
     }
 
-    /// Whether the robot along `seg`'s planned positions would touch a tracked obstacle at its current pose.
+    /// Whether the robot along `seg`'s planned positions comes within the scene's safety distance
+    /// (`collision.padding`) of a tracked obstacle, the obstacle moving on at its estimated velocity: the planned
+    /// position at time t is checked against where the obstacle will be at t.
     fn plan_hits_tracked(&self, seg: &VelocitySegment) -> bool {
+        self.plan_within(seg, self.scene.collision.padding)
+    }
+
+    /// Whether the robot along `seg`'s planned positions comes within `padding` of a tracked obstacle moving on
+    /// at its estimated velocity.
+    fn plan_within(&self, seg: &VelocitySegment, padding: f64) -> bool {
         let robot = self.world.robot();
         (0..seg.n as usize).step_by(2).any(|k| {
+            let t_k = seg.t0_ns + k as u64 * seg.dt_ns;
             let kin = robot.fk(&seg.q[k]);
             self.world.pairs().iter().any(|p| match p.kind {
                 PairKind::RobotObstacle { capsule, obstacle }
                     if self.tracked.iter().any(|(i, _)| *i == obstacle) =>
                 {
                     let o = &self.scene.obstacles[obstacle];
-                    capsule_shape(
-                        &kin.capsules[capsule],
-                        &o.shape,
-                        &self.obstacle_pose[obstacle],
-                    ) < 0.0
+                    let (t_m, v) = self.obstacle_motion[obstacle];
+                    let mut pose = self.obstacle_pose[obstacle];
+                    pose.pos += v * (t_k.saturating_sub(t_m) as f64 * 1e-9);
+                    capsule_shape(&kin.capsules[capsule], &o.shape, &pose) < padding
                 }
                 _ => false,
             })
         })
+    }
+
+    /// Whether the command of `js` moves the robot away from the nearest tracked obstacle, compared with the
+    /// command of the plan the obstacle moved into: one servo period ahead, the clearance under the commanded
+    /// velocity exceeds the clearance under that plan's velocity (braking from a motion towards the obstacle
+    /// counts from its first command: the reaction, not the physics of stopping, is measured).
+    fn moves_away(&self, js: &JointState) -> bool {
+        let Some(old) = self.intruded_plan.as_deref() else {
+            return false;
+        };
+        let robot = self.world.robot();
+        let qd_old = planned_qd_at(old, js.header.stamp_ns);
+        let before: [f64; 6] = std::array::from_fn(|j| js.q[j] + qd_old[j] * 0.008);
+        let ahead: [f64; 6] = std::array::from_fn(|j| js.q[j] + js.qd_cmd[j] * 0.008);
+        let clearance = |q: &[f64; 6]| {
+            let kin = robot.fk(q);
+            self.world
+                .pairs()
+                .iter()
+                .filter_map(|p| match p.kind {
+                    PairKind::RobotObstacle { capsule, obstacle }
+                        if self.tracked.iter().any(|(i, _)| *i == obstacle) =>
+                    {
+                        Some(capsule_shape(
+                            &kin.capsules[capsule],
+                            &self.scene.obstacles[obstacle].shape,
+                            &self.obstacle_pose[obstacle],
+                        ))
+                    }
+                    _ => None,
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        clearance(&ahead) > clearance(&before) + 1e-6
     }
 
     fn on_joint_state(&mut self, js: &JointState) {
@@ -307,11 +392,21 @@ impl Monitor {
                 .fold(0.0, f64::max),
             _ => 0.0,
         };
-        // The reaction: the first command from a segment planned from a state newer than the mocap frame that
-        // put the obstacle into the path.
+        // The reaction: the first command on the wire from a segment planned from a state at or after the mocap
+        // frame that put the obstacle into the path, that either moves away from the obstacle compared with what
+        // the plan it ran into would have commanded now, or follows a plan that keeps clear of it.
         if let (Some(t_m), Some(s)) = (self.pending_reaction, &seg)
             && s.planned_from_stamp_ns >= t_m
+            && self.replan_ms.len() == self.reaction_ms.len()
         {
+            self.replan_ms
+                .push(js.header.stamp_ns.saturating_sub(t_m) as f64 * 1e-6);
+        }
+        if let (Some(t_m), Some(s)) = (self.pending_reaction, &seg)
+            && s.planned_from_stamp_ns >= t_m
+            && (self.moves_away(js) || !self.plan_hits_tracked(s))
+        {
+            self.intruded_plan = None;
             self.reaction_ms
                 .push(js.header.stamp_ns.saturating_sub(t_m) as f64 * 1e-6);
             self.pending_reaction = None;
@@ -346,6 +441,18 @@ impl Monitor {
     }
 }
 
+/// The segment's planned velocities at CLOCK_MONOTONIC `t_ns`, linearly interpolated (zero past the end).
+fn planned_qd_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
+    let n = s.n as usize;
+    let x = t_ns.saturating_sub(s.t0_ns) as f64 / s.dt_ns as f64;
+    let k = x.floor() as usize;
+    if n == 0 || k + 1 >= n {
+        return [0.0; 6];
+    }
+    let f = x - k as f64;
+    std::array::from_fn(|j| s.qd[k][j] + f * (s.qd[k + 1][j] - s.qd[k][j]))
+}
+
 /// The segment's planned positions at CLOCK_MONOTONIC `t_ns`, linearly interpolated (held past the end).
 fn planned_q_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
     let n = s.n as usize;
@@ -356,4 +463,30 @@ fn planned_q_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
     }
     let f = x - k as f64;
     std::array::from_fn(|j| s.q[k][j] + f * (s.q[k + 1][j] - s.q[k][j]))
+}
+
+/// How far beyond the safety distance the followed plan must have been from a tracked obstacle before its next
+/// intrusion starts a new reaction measurement, m (well above the mocap noise).
+const REARM_M: f64 = 0.01;
+
+/// Time constant of the monitor's obstacle velocity estimate, s.
+const VELOCITY_TAU_S: f64 = 0.03;
+/// A faster apparent motion is a tracking jump (or a teleport), not a motion, m/s.
+const MAX_OBSTACLE_SPEED: f64 = 2.0;
+
+/// Filtered finite-difference velocity of a tracked obstacle from its previous sample (t0, p0, v0) and a new one.
+fn obstacle_velocity(t0: u64, p0: DVec3, v0: DVec3, t: u64, p: DVec3) -> DVec3 {
+    let dt = t.saturating_sub(t0) as f64 * 1e-9;
+    if t0 == 0 || dt <= 0.0 || dt > 0.2 {
+        return if dt <= 0.0 && t0 != 0 {
+            v0
+        } else {
+            DVec3::ZERO
+        };
+    }
+    let raw = (p - p0) / dt;
+    if !raw.is_finite() || raw.length() > MAX_OBSTACLE_SPEED {
+        return DVec3::ZERO;
+    }
+    v0 + (raw - v0) * (1.0 - (-dt / VELOCITY_TAU_S).exp())
 }

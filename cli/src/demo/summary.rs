@@ -52,8 +52,20 @@ pub struct DemoSummary {
     pub reaction_latency_p50_ms: Option<f64>,
     /// Reaction latency p99, ms.
     pub reaction_latency_p99_ms: Option<f64>,
+    /// Largest reaction latency, ms.
+    pub reaction_latency_max_ms: Option<f64>,
     /// Reactions measured.
     pub reactions: usize,
+    /// Every reaction latency, ms, in order (for `urcem bench reaction`; not in the JSON).
+    #[serde(skip)]
+    pub reaction_samples_ms: Vec<f64>,
+    /// Per reaction, ms from the intruding frame to the first command from a plan that had seen it (the
+    /// pipeline part of the reaction; for `urcem bench reaction`, not in the JSON).
+    #[serde(skip)]
+    pub replan_samples_ms: Vec<f64>,
+    /// Most obstacles the planner held as invalid (stale mocap, inflated) in one tick, after every tracked body had
+    /// been seen once.
+    pub invalid_obstacles_max: u32,
     /// Maximum tracking error |q − planned q| while following, rad.
     pub max_tracking_err_rad: f64,
     /// Largest commanded joint acceleration, rad/s².
@@ -118,7 +130,12 @@ impl DemoSummary {
             servo_overruns: m.last_servo.map_or(0, |s| s.overruns),
             reaction_latency_p50_ms: opt(reaction.p50),
             reaction_latency_p99_ms: opt(reaction.p99),
+            reaction_latency_max_ms: opt(reaction.max),
             reactions: reaction.n,
+            reaction_samples_ms: m.reaction_ms.clone(),
+            // (A reaction still pending at the end has its replan time but no reaction: left out.)
+            replan_samples_ms: m.replan_ms[..m.replan_ms.len().min(m.reaction_ms.len())].to_vec(),
+            invalid_obstacles_max: m.invalid_obstacles_max,
             max_tracking_err_rad: m.samples.iter().map(|s| s.tracking_err).fold(0.0, f64::max),
             max_cmd_accel_rad_s2: m.max_cmd_accel,
             max_cmd_vel_rad_s: m.max_cmd_vel,
@@ -166,9 +183,10 @@ impl DemoSummary {
         );
         let _ = writeln!(
             s,
-            "  reaction latency       p50 {}, p99 {} ({} reactions)",
+            "  reaction latency       p50 {}, p99 {}, max {} ({} reactions)",
             fmt(self.reaction_latency_p50_ms, "ms"),
             fmt(self.reaction_latency_p99_ms, "ms"),
+            fmt(self.reaction_latency_max_ms, "ms"),
             self.reactions
         );
         let _ = writeln!(
