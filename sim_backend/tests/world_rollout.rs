@@ -122,24 +122,36 @@ fn fast_rollout_matches_reference_on_all_scenes() {
         let sc = scene(name);
         let wm = WorldModel::new(&sc);
         let mut rng = Rng(11);
-        let (mut close, mut neg) = (0, 0);
-        for i in 0..60 {
-            // near the start pose, and anywhere within ±π
-            let (spread, q0) = if i % 2 == 0 {
-                (0.6, sc.start_q.clone())
-            } else {
-                (std::f64::consts::PI, vec![0.0; 6])
-            };
-            let q = random_block(&mut rng, &q0, 8, spread, 0.8);
-            let (c, n) = compare(&wm, &q, name);
-            close += c;
-            neg += n;
-        }
+        let (close, neg) = compare_random_blocks(&wm, &sc, &mut rng, 60, name);
         assert!(
             close > 100 && neg > 10,
             "{name}: exercise near and penetrating pairs ({close} near, {neg} negative)"
         );
     }
+}
+
+/// `compare` on `blocks` random blocks, alternately near the start pose and anywhere within ±π; the summed counts
+/// of near and penetrating pairs.
+fn compare_random_blocks(
+    wm: &WorldModel,
+    sc: &Scene,
+    rng: &mut Rng,
+    blocks: usize,
+    name: &str,
+) -> (usize, usize) {
+    let (mut close, mut neg) = (0, 0);
+    for i in 0..blocks {
+        let (spread, q0) = if i % 2 == 0 {
+            (0.6, sc.start_q.clone())
+        } else {
+            (std::f64::consts::PI, vec![0.0; 6])
+        };
+        let q = random_block(rng, &q0, 8, spread, 0.8);
+        let (c, n) = compare(wm, &q, name);
+        close += c;
+        neg += n;
+    }
+    (close, neg)
 }
 
 #[test]
@@ -252,18 +264,7 @@ fn moving_obstacles_match_the_reference_on_all_scenes() {
             assert!(wm.set_obstacle_motion(i, v, 0.03, 0.1));
             assert_eq!(wm.obstacle_velocity(i), Some(v));
         }
-        let (mut close, mut neg) = (0, 0);
-        for i in 0..40 {
-            let (spread, q0) = if i % 2 == 0 {
-                (0.6, sc.start_q.clone())
-            } else {
-                (std::f64::consts::PI, vec![0.0; 6])
-            };
-            let q = random_block(&mut rng, &q0, 8, spread, 0.8);
-            let (c, n) = compare(&wm, &q, name);
-            close += c;
-            neg += n;
-        }
+        let (close, neg) = compare_random_blocks(&wm, &sc, &mut rng, 40, name);
         assert!(
             close > 50 && neg > 5,
             "{name}: exercise near and penetrating pairs ({close} near, {neg} negative)"
