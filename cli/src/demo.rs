@@ -646,10 +646,20 @@ impl OfflineState {
                 "offline plan ready"
             );
             self.plan = Some((plan, horizon));
+            // Planning took longer than the servo's stale bound: publish on the next call, from the newest
+            // JointState (the arm is at rest where it was planned from; the start is shifted to it below).
+            return Ok(());
         }
         if self.published_at.is_none()
             && let Some((plan, horizon)) = &self.plan
         {
+            let moved = (0..6).fold(0.0_f64, |m, j| m.max((js.q[j] - plan.q[0][j]).abs()));
+            if moved > 0.01 {
+                self.error = Some(format!(
+                    "the arm moved {moved:.3} rad while the offline plan was computed; not executing it"
+                ));
+                return Ok(());
+            }
             let now = monotonic_ns();
             let mut seg = VelocitySegment::default();
             let n = shm_types::MAX_SEGMENT_STEPS;
@@ -681,7 +691,7 @@ impl OfflineState {
         Ok(())
     }
 
-    fn reached(&self, scene: &Scene, m: &Monitor) -> bool {
+    fn reached(&mut self, scene: &Scene, m: &Monitor) -> bool {
         let (Some(js), Some(_)) = (m.last_js, self.published_at) else {
             return false;
         };
@@ -702,7 +712,15 @@ impl OfflineState {
                 .abs()
                 .min(1.0)
                 .acos();
-        pe < g.pos_tolerance && re < g.rot_tolerance
+        let ok = pe < g.pos_tolerance && re < g.rot_tolerance;
+        if !ok && self.error.is_none() {
+            tracing::warn!(
+                pos_err_m = pe,
+                rot_err_rad = re,
+                "offline plan executed; the TCP is not at the goal"
+            );
+        }
+        ok
     }
 }
 
