@@ -337,7 +337,7 @@ impl Monitor {
                 })
                 .fold(f64::INFINITY, f64::min)
         };
-        clearance(&ahead) > clearance(&before) + 1e-6
+        clearance(&ahead) > clearance(&before) + 1e-9
     }
 
     fn on_joint_state(&mut self, js: &JointState) {
