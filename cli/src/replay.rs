@@ -269,6 +269,7 @@ fn lockstep(
             Item::Joint(_) => None,
         })
         .collect();
+    let by_seq = recorded.iter().any(|s| s.mocap_seq != 0);
     let mut seg_sub = node
         .subscriber_with_buffer::<VelocitySegment>(64)
         .context("subscribing to the re-run planner's segments")?;
@@ -288,13 +289,26 @@ fn lockstep(
                 want.planned_from
             );
         };
-        while next_mocap < mocap.len() && mocap[next_mocap].header.stamp_ns <= js.header.stamp_ns {
+        // The mocap frames the recorded plan had folded in: up to the one its segment names (the live planner may
+        // not yet have seen a frame stamped just before its state); recordings without that name, by stamp.
+        let upto = if by_seq {
+            (next_mocap..mocap.len())
+                .find(|&k| mocap_tag(mocap[k]) == want.mocap_seq)
+                .map_or(next_mocap, |k| k + 1)
+        } else {
+            let mut k = next_mocap;
+            while k < mocap.len() && mocap[k].header.stamp_ns <= js.header.stamp_ns {
+                k += 1;
+            }
+            k
+        };
+        for m in &mocap[next_mocap..upto] {
             pub_mocap
-                .publish_raw(mocap[next_mocap])
+                .publish_raw(m)
                 .map_err(|e| anyhow::anyhow!("publishing MocapFrame: {e}"))?;
             stats.mocap += 1;
-            next_mocap += 1;
         }
+        next_mocap = upto;
         pub_js
             .publish_raw(js)
             .map_err(|e| anyhow::anyhow!("publishing JointState: {e}"))?;
@@ -338,6 +352,11 @@ fn lockstep(
     Ok(stats)
 }
 
+/// A mocap frame's tag as [`VelocitySegment::mocap_seq`] names it.
+fn mocap_tag(m: &MocapFrame) -> u32 {
+    (m.header.seq.wrapping_add(1) & 0xffff_ffff) as u32
+}
+
 /// The first field in which two segments differ (bit for bit; the publish stamp is the re-run's own and is not
 /// compared).
 fn segment_difference(a: &VelocitySegment, b: &VelocitySegment) -> Option<String> {
@@ -346,6 +365,7 @@ fn segment_difference(a: &VelocitySegment, b: &VelocitySegment) -> Option<String
         ("t0_ns", a.t0_ns, b.t0_ns),
         ("dt_ns", a.dt_ns, b.dt_ns),
         ("n", u64::from(a.n), u64::from(b.n)),
+        ("mocap_seq", u64::from(a.mocap_seq), u64::from(b.mocap_seq)),
         ("planned_from", a.planned_from, b.planned_from),
         (
             "planned_from_stamp_ns",

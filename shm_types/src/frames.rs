@@ -432,8 +432,9 @@ pub struct VelocitySegment {
     pub dt_ns: u64,
     /// Number of steps in use (2 ≤ n ≤ [`MAX_SEGMENT_STEPS`]).
     pub n: u32,
-    /// Reserved, zero.
-    pub reserved: u32,
+    /// The newest [`MocapFrame`] the plan had folded in: its `header.seq + 1`, truncated to 32 bits (0: none).
+    /// For debugging and for replaying a recording in lock step.
+    pub mocap_seq: u32,
     /// Total cost of the plan (dimensionless).
     pub cost: f64,
     /// Planned joint velocities per step, rad/s.
@@ -444,7 +445,7 @@ pub struct VelocitySegment {
     pub qdd: [[f64; DOF]; MAX_SEGMENT_STEPS],
 }
 frame!(VelocitySegment, "urcem/segment", version 1, size 9296, align 8,
-       fields [header, planned_from, planned_from_stamp_ns, t0_ns, dt_ns, n, reserved, cost, qd, q, qdd]);
+       fields [header, planned_from, planned_from_stamp_ns, t0_ns, dt_ns, n, mocap_seq, cost, qd, q, qdd]);
 
 impl VelocitySegment {
     fn check(&self) -> Result<(), FrameError> {

@@ -66,7 +66,7 @@ impl Recorded for MocapFrame {
 impl Recorded for VelocitySegment {
     const FIELDS: &'static [FieldDesc] = fields!(VelocitySegment, [
         header: "Header", planned_from: "u64", planned_from_stamp_ns: "u64", t0_ns: "u64", dt_ns: "u64", n: "u32",
-        reserved: "u32", cost: "f64", qd: "f64[64][6]", q: "f64[64][6]", qdd: "f64[64][6]",
+        mocap_seq: "u32", cost: "f64", qd: "f64[64][6]", q: "f64[64][6]", qdd: "f64[64][6]",
     ]);
 }
 

@@ -129,6 +129,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     // Mocap frames received but stamped after the state being planned from: they belong to a later tick.
     let mut mocap_pending: VecDeque<MocapFrame> = VecDeque::with_capacity(MOCAP_QUEUE);
     let mut task_pending: Option<TaskCommand> = None;
+    // The newest mocap frame folded in (VelocitySegment::mocap_seq).
+    let mut mocap_seq = 0u32;
     let mut seg_pub = node.publisher::<VelocitySegment>()?;
     let mut status_pub = node.publisher::<PlannerStatus>()?;
 
@@ -196,6 +198,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 break;
             }
             links.apply(&mut planner, m);
+            mocap_seq = (m.header.seq.wrapping_add(1) & 0xffff_ffff) as u32;
             mocap_pending.pop_front();
         }
         let invalid = links.expire(&mut planner, t_state, mocap_timeout_ns);
@@ -246,7 +249,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         };
         let tick_ns = monotonic_ns() - tick_start;
         let horizon = plan.dt * steps as f64;
-        let seg = make_segment(
+        let mut seg = make_segment(
             &plan.coefficients,
             horizon,
             t_eff,
@@ -254,6 +257,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             &js,
             plan.cost,
         );
+        seg.mocap_seq = mocap_seq;
         let seg_seq = match seg_pub.publish(&seg) {
             Ok(s) => s,
             Err(e) => {
