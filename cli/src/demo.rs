@@ -13,8 +13,6 @@ pub mod summary;
 use std::io::Write;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -287,11 +285,7 @@ pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
         &mocap_config(&scene, &domain_name, addr, natnet_port),
     )?;
 
-    let term = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&term))
-            .context("installing signal handlers")?;
-    }
+    let term = shm_types::signals::StopFlag::install().context("installing signal handlers")?;
 
     let domain = Domain::new(&domain_name)?;
     let node = domain.node("urcem-demo")?;
@@ -423,7 +417,7 @@ pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
         {
             motion_started_at = Some(t);
         }
-        if term.load(Ordering::Relaxed) {
+        if term.is_set() {
             failure = Some("interrupted".into());
             break;
         }

@@ -36,8 +36,8 @@ use sim_backend::world::{Robot, Scene};
 
 use crate::ops::codec::{self, Recorded};
 use crate::ops::metrics;
-use crate::ops::signals::StopFlag;
 use shm_types::sd_notify::Notifier;
+use shm_types::signals::StopFlag;
 use sink::{ChanId, Sink};
 
 /// Arguments of `urcem record`.

@@ -17,7 +17,7 @@ use shm_types::{Frame, JointState, MocapFrame, VelocitySegment};
 
 use crate::ops::codec::{self, from_bytes};
 use crate::ops::reader;
-use crate::ops::signals::StopFlag;
+use shm_types::signals::StopFlag;
 
 /// Arguments of `urcem replay`.
 #[derive(Debug, clap::Args)]

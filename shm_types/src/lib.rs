@@ -11,6 +11,7 @@ pub mod clock;
 pub mod frames;
 pub mod ipc;
 pub mod sd_notify;
+pub mod signals;
 pub mod validate;
 
 pub use frames::*;

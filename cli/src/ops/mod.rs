@@ -6,4 +6,3 @@ pub mod codec;
 pub mod kin;
 pub mod metrics;
 pub mod reader;
-pub mod signals;

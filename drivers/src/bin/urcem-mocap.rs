@@ -20,23 +20,12 @@ use shm_types::clock::monotonic_ns;
 use shm_types::frames::{MocapFrame, MocapStatus};
 use shm_types::ipc::{Domain, Publisher};
 use shm_types::sd_notify::{Notifier, WatchdogPinger};
+use shm_types::signals::StopFlag;
 use std::collections::HashMap;
 use std::io::Write;
 use std::net::{Ipv4Addr, SocketAddrV4};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-
-/// Set by SIGINT/SIGTERM; the loops check it at least once per status period.
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_sig: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-fn stopping() -> bool {
-    STOP.load(Ordering::Relaxed)
-}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -235,16 +224,20 @@ fn run(cli: Cli) -> Result<()> {
     if cli.config.is_none() && !cli.print {
         bail!("nothing to do: give --print (lab bring-up) or --config FILE (publishes MocapFrame)");
     }
-    // SAFETY: `on_signal` is async-signal-safe (one atomic store); the handler stays valid for the process.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
+    // SIGINT/SIGTERM: the loops check it at least once per status period.
+    let stop = StopFlag::install()?;
     let mut out = Output::new(&cfg, cli.config.is_some(), cli.print)?;
     let mut ingest = Ingest::new(&cfg);
     match &cli.replay {
-        Some(path) => replay(path, natnet_version, &mut ingest, &mut out, cli.duration),
-        None => live(&cfg, &mut ingest, &mut out, cli.duration),
+        Some(path) => replay(
+            path,
+            natnet_version,
+            &mut ingest,
+            &mut out,
+            cli.duration,
+            &stop,
+        ),
+        None => live(&cfg, &mut ingest, &mut out, cli.duration, &stop),
     }
 }
 
@@ -343,6 +336,7 @@ fn live(
     ingest: &mut Ingest,
     out: &mut Output,
     duration: Option<f64>,
+    stop: &StopFlag,
 ) -> Result<()> {
     let notifier = Notifier::from_env().context("connecting to NOTIFY_SOCKET")?;
     let mut src = Source::open(&cfg.source).context("opening the mocap source")?;
@@ -353,7 +347,7 @@ fn live(
     let period = cfg.health.status_period_ns;
     loop {
         pinger.tick(&notifier, monotonic_ns());
-        if stopping() {
+        if stop.is_set() {
             let _ = notifier.stopping();
             tracing::info!("signal: stopping");
             return Ok(());
@@ -393,6 +387,7 @@ fn replay(
     ingest: &mut Ingest,
     out: &mut Output,
     duration: Option<f64>,
+    stop: &StopFlag,
 ) -> Result<()> {
     let (packets, stats) = pcap::read_capture_file(path)?;
     let is_vrpn = packets.iter().any(
@@ -407,7 +402,7 @@ fn replay(
             HashMap::new();
         let mut count = 0u64;
         for p in &packets {
-            if end.is_some_and(|e| p.ts_ns > e) || stopping() {
+            if end.is_some_and(|e| p.ts_ns > e) || stop.is_set() {
                 break;
             }
             let mut updated = Vec::new();
@@ -468,7 +463,7 @@ fn replay(
     } else {
         let mut s = NatNetSession::new(natnet_version);
         for p in &packets {
-            if end.is_some_and(|e| p.ts_ns > e) || stopping() {
+            if end.is_some_and(|e| p.ts_ns > e) || stop.is_set() {
                 break;
             }
             let Payload::Udp { data, .. } = &p.payload else {

@@ -11,19 +11,13 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use rt_loop::config::ServoConfig;
 use rt_loop::io::Endpoints;
 use rt_loop::runner::{Observer, Ports, TickRecord, run};
 use rt_loop::tick::TickOutput;
 use shm_types::sd_notify::{Notifier, WatchdogPinger};
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_sig: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
+use shm_types::signals::StopFlag;
 
 /// Tells systemd when the servo is up and that its loop is alive. Runs inside the tick: constant messages only.
 struct SystemdObserver {
@@ -106,11 +100,13 @@ fn main() -> ExitCode {
         notifier,
         ready: false,
     };
-    // SAFETY: `on_signal` is async-signal-safe (one atomic store); the handler stays valid for the process.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
+    let stop = match StopFlag::install() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return ExitCode::from(1);
+        }
+    };
     let applied = rt_loop::rt::apply(&cfg.realtime);
     tracing::info!(
         config = %path.display(),
@@ -132,7 +128,7 @@ fn main() -> ExitCode {
             return ExitCode::from(1);
         }
     };
-    let result = run(&cfg, endpoints, &mut ports, &STOP, &mut observer);
+    let result = run(&cfg, endpoints, &mut ports, stop.as_atomic(), &mut observer);
     let _ = observer.notifier.stopping();
     match result {
         Ok(s) => {

@@ -3,7 +3,6 @@
 
 use std::net::IpAddr;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, bail};
 use clap::Parser;
@@ -187,23 +186,12 @@ fn main() -> anyhow::Result<()> {
         None => Box::new(DhUr5e::default()),
     };
     let handle = server::start_with_model(cfg, model).context("starting urcem-sim")?;
-    // SAFETY: `on_signal` is async-signal-safe (one atomic store); the handler stays valid for the process.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
-    }
+    let stop = shm_types::signals::StopFlag::install()?;
     // Run until SIGINT/SIGTERM (a clean shutdown: the servers' threads are joined, exit 0).
-    while !STOP.load(Ordering::Relaxed) && !handle.shared.is_shutdown() {
+    while !stop.is_set() && !handle.shared.is_shutdown() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
     tracing::info!("stopping");
     handle.shutdown();
     Ok(())
-}
-
-/// Set by SIGINT/SIGTERM.
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_sig: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
 }

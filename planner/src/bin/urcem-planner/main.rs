@@ -11,8 +11,6 @@ mod task;
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -134,11 +132,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let mut seg_pub = node.publisher::<VelocitySegment>()?;
     let mut status_pub = node.publisher::<PlannerStatus>()?;
 
-    let term = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&term))
-            .context("installing signal handlers")?;
-    }
+    let term = shm_types::signals::StopFlag::install().context("installing signal handlers")?;
     tracing::info!(
         scene = %scene.name, domain = %cfg.domain, batch = planner.config().batch, steps = planner.steps(),
         dt = planner.dt(), iterations = planner.config().iterations, threads = cfg.threads, seed = planner.config().seed,
@@ -162,7 +156,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let mut last_watchdog = 0u64;
     let mut start_failures = 0u64;
 
-    while !term.load(Ordering::Relaxed) {
+    while !term.is_set() {
         js_sub.wait(Duration::from_millis(50))?;
         let now = monotonic_ns();
         if now - last_watchdog > 1_000_000_000 {
