@@ -34,6 +34,9 @@ pub const SCENARIOS: [&str; 5] = [
     "reaction",
 ];
 
+/// Rollout threads of the demo's urcem-planner (the machine's two cores).
+pub const PLANNER_THREADS: usize = 2;
+
 /// Arguments of `urcem demo`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -273,7 +276,7 @@ pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
     planner_cfg.insert("domain".into(), domain_name.clone().into());
     planner_cfg.insert("scene".into(), scene_file.display().to_string().into());
     planner_cfg.insert("seed".into(), (args.seed as i64).into());
-    planner_cfg.insert("threads".into(), 2.into());
+    planner_cfg.insert("threads".into(), (PLANNER_THREADS as i64).into());
     // Holding one goal (moving obstacle): count every return into the tolerance instead of advancing.
     planner_cfg.insert(
         "advance_goals".into(),

@@ -234,14 +234,7 @@ fn recorder_sends_ready_and_watchdog_to_notify_socket() {
         ],
     );
     // start_recorder returned after READY=1; WATCHDOG_USEC=200000 asks for a ping at least every 100 ms.
-    let seen = notify.wait_for("WATCHDOG=1", Duration::from_secs(5));
-    assert!(
-        seen.is_ok(),
-        "no WATCHDOG=1 after READY=1: {:?}",
-        seen.unwrap_err()
-    );
-    let seen = notify.wait_for("WATCHDOG=1", Duration::from_secs(5));
-    assert!(seen.is_ok(), "WATCHDOG=1 is not periodic");
+    expect_periodic_watchdog("urcem record", &notify);
     let status = rec.wait(Duration::from_secs(20));
     assert!(
         status.success(),
@@ -300,6 +293,12 @@ fn expect_ready_then_watchdog(
         let status = guard.child().try_wait().unwrap();
         panic!("{name} sent no READY=1 within {ready_within:?} (got {seen:?}, exit {status:?})");
     }
+    expect_periodic_watchdog(name, &notify);
+    guard
+}
+
+/// A WATCHDOG=1 after READY=1, and another after it.
+fn expect_periodic_watchdog(name: &str, notify: &FakeNotify) {
     let seen = notify.wait_for("WATCHDOG=1", Duration::from_secs(5));
     assert!(
         seen.is_ok(),
@@ -308,7 +307,6 @@ fn expect_ready_then_watchdog(
     );
     let seen = notify.wait_for("WATCHDOG=1", Duration::from_secs(5));
     assert!(seen.is_ok(), "{name}: WATCHDOG=1 is not periodic");
-    guard
 }
 
 /// SIGTERM, then a clean exit 0.

@@ -112,7 +112,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         steps: p.steps,
         iterations: p.iterations,
         dt_s: p.dt,
-        planner_threads: 2,
+        planner_threads: demo::PLANNER_THREADS,
         padding_m: scene.collision.padding,
         reactions: s.n,
         median_ms: s.p50,
@@ -130,12 +130,13 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         println!("{}", serde_json::to_string(&report)?);
     } else {
         println!(
-            "reaction latency: {} ({} x {} x {}, dt {} s, 2 planner threads, padding {} m, seed {}, {:.0} s)",
+            "reaction latency: {} ({} x {} x {}, dt {} s, {} planner threads, padding {} m, seed {}, {:.0} s)",
             report.scenario,
             report.batch,
             report.steps,
             report.iterations,
             report.dt_s,
+            report.planner_threads,
             report.padding_m,
             report.seed,
             report.duration_s

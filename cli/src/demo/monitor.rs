@@ -8,7 +8,9 @@ use glam::{DQuat, DVec3};
 use shm_types::ipc::{Node, Subscriber};
 use shm_types::{JointState, MocapFrame, PlannerStatus, ServoState, ServoStatus, VelocitySegment};
 use sim_backend::world::geometry::capsule_shape;
-use sim_backend::world::{Iso, PairKind, Scene, WorldModel};
+use sim_backend::world::{Iso, Kinematics, PairKind, Scene, WorldModel};
+
+use crate::ops::metrics;
 
 /// One sample of the run, per JointState.
 #[derive(Debug, Clone, Copy)]
@@ -93,9 +95,8 @@ pub struct Monitor {
     in_collision: bool,
     /// A mocap frame put an obstacle into the plan being followed at this time (ns), waiting for the reaction.
     pending_reaction: Option<u64>,
-    /// Every tracked obstacle's body has been seen valid at least once (before that the planner holds them as
-    /// invalid by design, which is not a fault).
-    all_tracked_seen: bool,
+    /// Per tracked obstacle: its body has been seen valid at least once (until all have, the planner holds the
+    /// unseen ones as invalid by design, which is not a fault).
     seen_tracked: Vec<bool>,
     /// A new reaction measurement may start (see `on_mocap`).
     reaction_armed: bool,
@@ -155,7 +156,6 @@ impl Monitor {
             last_safety: 1,
             in_collision: false,
             pending_reaction: None,
-            all_tracked_seen: false,
             reaction_armed: true,
             intruded_plan: None,
             seen_tracked: vec![false; n_tracked],
@@ -195,7 +195,7 @@ impl Monitor {
                     });
                 }
             }
-            if self.all_tracked_seen {
+            if self.seen_tracked.iter().all(|s| *s) {
                 self.invalid_obstacles_max = self.invalid_obstacles_max.max(p.invalid_obstacles);
             }
             self.last_planner = Some(p);
@@ -237,7 +237,6 @@ impl Monitor {
             if let Some(k) = self.tracked.iter().position(|(_, n)| n == name) {
                 let i = self.tracked[k].0;
                 self.seen_tracked[k] = true;
-                self.all_tracked_seen = self.seen_tracked.iter().all(|s| *s);
                 let t = m.header.stamp_ns.saturating_sub(b.age_ns);
                 let (t0, v0) = self.obstacle_motion[i];
                 let v = obstacle_velocity(t0, self.obstacle_pose[i].pos, v0, t, pos);
@@ -292,9 +291,7 @@ impl Monitor {
             let t_k = seg.t0_ns + k as u64 * seg.dt_ns;
             let kin = robot.fk(&seg.q[k]);
             self.world.pairs().iter().any(|p| match p.kind {
-                PairKind::RobotObstacle { capsule, obstacle }
-                    if self.tracked.iter().any(|(i, _)| *i == obstacle) =>
-                {
+                PairKind::RobotObstacle { capsule, obstacle } if self.is_tracked(obstacle) => {
                     let o = &self.scene.obstacles[obstacle];
                     let (t_m, v) = self.obstacle_motion[obstacle];
                     let mut pose = self.obstacle_pose[obstacle];
@@ -318,26 +315,35 @@ impl Monitor {
         let qd_old = planned_qd_at(old, js.header.stamp_ns);
         let before: [f64; 6] = std::array::from_fn(|j| js.q[j] + qd_old[j] * 0.008);
         let ahead: [f64; 6] = std::array::from_fn(|j| js.q[j] + js.qd_cmd[j] * 0.008);
-        let clearance = |q: &[f64; 6]| {
-            let kin = robot.fk(q);
-            self.world
-                .pairs()
-                .iter()
-                .filter_map(|p| match p.kind {
-                    PairKind::RobotObstacle { capsule, obstacle }
-                        if self.tracked.iter().any(|(i, _)| *i == obstacle) =>
-                    {
-                        Some(capsule_shape(
-                            &kin.capsules[capsule],
-                            &self.scene.obstacles[obstacle].shape,
-                            &self.obstacle_pose[obstacle],
-                        ))
-                    }
-                    _ => None,
-                })
-                .fold(f64::INFINITY, f64::min)
-        };
+        let clearance = |q: &[f64; 6]| self.clearance(&robot.fk(q), true);
         clearance(&ahead) > clearance(&before) + 1e-9
+    }
+
+    /// True clearance (m) of the robot at `kin` to the obstacles at their measured poses (only the tracked ones
+    /// with `tracked_only`).
+    fn clearance(&self, kin: &Kinematics, tracked_only: bool) -> f64 {
+        self.world
+            .pairs()
+            .iter()
+            .filter(|p| !p.excluded)
+            .filter_map(|p| match p.kind {
+                PairKind::RobotObstacle { capsule, obstacle }
+                    if !tracked_only || self.is_tracked(obstacle) =>
+                {
+                    Some(capsule_shape(
+                        &kin.capsules[capsule],
+                        &self.scene.obstacles[obstacle].shape,
+                        &self.obstacle_pose[obstacle],
+                    ))
+                }
+                _ => None,
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Whether obstacle `i` follows a mocap body.
+    fn is_tracked(&self, i: usize) -> bool {
+        self.tracked.iter().any(|(k, _)| *k == i)
     }
 
     fn on_joint_state(&mut self, js: &JointState) {
@@ -352,20 +358,7 @@ impl Monitor {
         self.last_safety = js.safety_mode;
         let robot = self.world.robot();
         let kin = robot.fk(&js.q);
-        let mut clearance = f64::INFINITY;
-        for p in self.world.pairs() {
-            if p.excluded {
-                continue;
-            }
-            if let PairKind::RobotObstacle { capsule, obstacle } = p.kind {
-                let o = &self.scene.obstacles[obstacle];
-                clearance = clearance.min(capsule_shape(
-                    &kin.capsules[capsule],
-                    &o.shape,
-                    &self.obstacle_pose[obstacle],
-                ));
-            }
-        }
+        let clearance = self.clearance(&kin, false);
         if clearance < 0.0 {
             self.collision_samples += 1;
             if !self.in_collision {
@@ -397,19 +390,16 @@ impl Monitor {
         // the plan it ran into would have commanded now, or follows a plan that keeps clear of it.
         if let (Some(t_m), Some(s)) = (self.pending_reaction, &seg)
             && s.planned_from_stamp_ns >= t_m
-            && self.replan_ms.len() == self.reaction_ms.len()
         {
-            self.replan_ms
-                .push(js.header.stamp_ns.saturating_sub(t_m) as f64 * 1e-6);
-        }
-        if let (Some(t_m), Some(s)) = (self.pending_reaction, &seg)
-            && s.planned_from_stamp_ns >= t_m
-            && (self.moves_away(js) || !self.plan_hits_tracked(s))
-        {
-            self.intruded_plan = None;
-            self.reaction_ms
-                .push(js.header.stamp_ns.saturating_sub(t_m) as f64 * 1e-6);
-            self.pending_reaction = None;
+            let ms = js.header.stamp_ns.saturating_sub(t_m) as f64 * 1e-6;
+            if self.replan_ms.len() == self.reaction_ms.len() {
+                self.replan_ms.push(ms);
+            }
+            if self.moves_away(js) || !self.plan_hits_tracked(s) {
+                self.intruded_plan = None;
+                self.reaction_ms.push(ms);
+                self.pending_reaction = None;
+            }
         }
         let speed = js.qd_cmd.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
         let accel = js.qdd_cmd.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
@@ -441,28 +431,19 @@ impl Monitor {
     }
 }
 
-/// The segment's planned velocities at CLOCK_MONOTONIC `t_ns`, linearly interpolated (zero past the end).
-fn planned_qd_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
-    let n = s.n as usize;
-    let x = t_ns.saturating_sub(s.t0_ns) as f64 / s.dt_ns as f64;
-    let k = x.floor() as usize;
-    if n == 0 || k + 1 >= n {
-        return [0.0; 6];
-    }
-    let f = x - k as f64;
-    std::array::from_fn(|j| s.qd[k][j] + f * (s.qd[k + 1][j] - s.qd[k][j]))
+/// The segment's planned positions at CLOCK_MONOTONIC `t_ns`, linearly interpolated (held before its start and
+/// past its end).
+fn planned_q_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
+    metrics::planned_q_at(s, t_ns).unwrap_or(if t_ns < s.t0_ns {
+        s.q[0]
+    } else {
+        s.q[(s.n as usize).clamp(1, s.q.len()) - 1]
+    })
 }
 
-/// The segment's planned positions at CLOCK_MONOTONIC `t_ns`, linearly interpolated (held past the end).
-fn planned_q_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
-    let n = s.n as usize;
-    let x = t_ns.saturating_sub(s.t0_ns) as f64 / s.dt_ns as f64;
-    let k = (x.floor() as usize).min(n - 1);
-    if k + 1 >= n {
-        return s.q[n - 1];
-    }
-    let f = x - k as f64;
-    std::array::from_fn(|j| s.q[k][j] + f * (s.q[k + 1][j] - s.q[k][j]))
+/// The segment's planned velocities at `t_ns` (held before its start, zero past its end: it ends at rest).
+fn planned_qd_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
+    metrics::planned_qd_at(s, t_ns).unwrap_or(if t_ns < s.t0_ns { s.qd[0] } else { [0.0; 6] })
 }
 
 /// How far beyond the safety distance the followed plan must have been from a tracked obstacle before its next

@@ -5,6 +5,20 @@ use shm_types::{DOF, VelocitySegment};
 /// The segment's planned joint positions at time `t_ns` (CLOCK_MONOTONIC), linearly interpolated between steps;
 /// `None` outside `[t0, t_end]` or for an unusable segment.
 pub fn planned_q_at(seg: &VelocitySegment, t_ns: u64) -> Option<[f64; DOF]> {
+    planned_at(seg, &seg.q, t_ns)
+}
+
+/// The segment's planned joint velocities at `t_ns`, as [`planned_q_at`].
+pub fn planned_qd_at(seg: &VelocitySegment, t_ns: u64) -> Option<[f64; DOF]> {
+    planned_at(seg, &seg.qd, t_ns)
+}
+
+/// One of the segment's per-step tables (`q`, `qd`) at `t_ns`, linearly interpolated between steps.
+fn planned_at(
+    seg: &VelocitySegment,
+    rows: &[[f64; DOF]; shm_types::MAX_SEGMENT_STEPS],
+    t_ns: u64,
+) -> Option<[f64; DOF]> {
     let n = seg.n as usize;
     if !(2..=seg.q.len()).contains(&n)
         || seg.dt_ns == 0
@@ -18,7 +32,7 @@ pub fn planned_q_at(seg: &VelocitySegment, t_ns: u64) -> Option<[f64; DOF]> {
     let f = (s - k as f64).clamp(0.0, 1.0);
     let mut q = [0.0; DOF];
     for (j, v) in q.iter_mut().enumerate() {
-        *v = seg.q[k][j] + f * (seg.q[k + 1][j] - seg.q[k][j]);
+        *v = rows[k][j] + f * (rows[k + 1][j] - rows[k][j]);
     }
     Some(q)
 }
