@@ -8,5 +8,6 @@ pub mod bernstein;
 pub mod cem;
 pub mod cost;
 pub mod planner;
+pub mod prediction;
 
 pub use crate::planner::{Overrides, Plan, PlanState, Planner, PlannerError};

@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use planner::prediction::Prediction;
 use serde::Deserialize;
 
 /// The planner process's configuration file.
@@ -50,13 +51,13 @@ pub struct PlannerConfig {
 }
 
 fn default_velocity_tau_ms() -> f64 {
-    60.0
+    Prediction::default().tau_s * 1e3
 }
 fn default_speed_deadband() -> f64 {
-    0.03
+    Prediction::default().deadband
 }
 fn default_speed_max() -> f64 {
-    2.0
+    Prediction::default().max_speed
 }
 
 fn default_domain() -> String {
@@ -146,17 +147,4 @@ impl PlannerConfig {
             max_speed: self.obstacle_speed_max,
         }
     }
-}
-
-/// How obstacle velocities are estimated from mocap and used for prediction.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Prediction {
-    /// Predict obstacle motion at all (else every obstacle is static at its last measured pose).
-    pub enabled: bool,
-    /// Time constant of the velocity filter, s.
-    pub tau_s: f64,
-    /// Speeds below this are treated as standing still (measurement noise), m/s; faster ones are reduced by it.
-    pub deadband: f64,
-    /// Apparent speeds above this are tracking jumps, not motion (the estimate restarts), m/s.
-    pub max_speed: f64,
 }
