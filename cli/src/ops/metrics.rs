@@ -2,23 +2,19 @@
 
 use shm_types::{DOF, VelocitySegment};
 
-/// The segment's planned joint positions at time `t_ns` (CLOCK_MONOTONIC), linearly interpolated between steps;
-/// `None` outside `[t0, t_end]` or for an unusable segment.
+/// The segment's planned joint positions at time `t_ns` (CLOCK_MONOTONIC), interpolated as the servo does
+/// ([`rt_loop::segment::sample`]: cubic Hermite between steps); `None` outside `[t0, t_end]` or for an unusable
+/// segment.
 pub fn planned_q_at(seg: &VelocitySegment, t_ns: u64) -> Option<[f64; DOF]> {
-    planned_at(seg, &seg.q, t_ns)
+    planned_at(seg, t_ns).map(|s| s.q)
 }
 
-/// The segment's planned joint velocities at `t_ns`, as [`planned_q_at`].
+/// The segment's planned joint velocities at `t_ns`, as [`planned_q_at`]: the velocity the servo commands.
 pub fn planned_qd_at(seg: &VelocitySegment, t_ns: u64) -> Option<[f64; DOF]> {
-    planned_at(seg, &seg.qd, t_ns)
+    planned_at(seg, t_ns).map(|s| s.qd)
 }
 
-/// One of the segment's per-step tables (`q`, `qd`) at `t_ns`, linearly interpolated between steps.
-fn planned_at(
-    seg: &VelocitySegment,
-    rows: &[[f64; DOF]; shm_types::MAX_SEGMENT_STEPS],
-    t_ns: u64,
-) -> Option<[f64; DOF]> {
+fn planned_at(seg: &VelocitySegment, t_ns: u64) -> Option<rt_loop::segment::Sample> {
     let n = seg.n as usize;
     if !(2..=seg.q.len()).contains(&n)
         || seg.dt_ns == 0
@@ -27,14 +23,8 @@ fn planned_at(
     {
         return None;
     }
-    let s = (t_ns - seg.t0_ns) as f64 / seg.dt_ns as f64;
-    let k = (s.floor() as usize).min(n - 2);
-    let f = (s - k as f64).clamp(0.0, 1.0);
-    let mut q = [0.0; DOF];
-    for (j, v) in q.iter_mut().enumerate() {
-        *v = rows[k][j] + f * (rows[k + 1][j] - rows[k][j]);
-    }
-    Some(q)
+    let has_qdd = rt_loop::segment::has_accelerations(seg);
+    Some(rt_loop::segment::sample(seg, has_qdd, t_ns))
 }
 
 /// Tracking error: the largest |q_measured − q_planned| over the joints at `t_ns`, rad.
