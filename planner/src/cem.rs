@@ -21,6 +21,10 @@ use sim_backend::world::lanes::{SimdKernel, dispatch};
 pub const LANES: usize = sim_backend::world::LANES;
 /// Most cost terms a cost function reports per sample.
 pub const MAX_TERMS: usize = 8;
+/// Most candidate trajectories ([`Cem::set_candidates`]) a plan adds to its samples.
+pub const MAX_CANDIDATES: usize = 8;
+// Candidates, the kept best and the mean all go into block 0.
+const _: () = assert!(MAX_CANDIDATES + 2 <= LANES);
 
 type Mat = SMatrix<f64, NFREE, NFREE>;
 
@@ -90,6 +94,11 @@ pub struct CemConfig {
     pub sigma_floor: f64,
     /// RNG seed.
     pub seed: u64,
+    /// Warm starts keep the previous plan: the first iteration of a warm-started plan also evaluates the previous
+    /// plan's best and the mean, both shifted to the new window, so a plan is never worse than its predecessor
+    /// under the same cost, and a steady scene gives a steady plan instead of a fresh draw every tick (iCEM,
+    /// Pinneri et al. 2020, keeps its elites and adds the mean likewise). Fresh (offline) plans are unaffected.
+    pub keep_best: bool,
 }
 
 /// The result of one plan.
@@ -104,6 +113,10 @@ pub struct CemResult {
     pub terms: [f64; MAX_TERMS],
     /// Its minimum clearance (m).
     pub min_clearance: f64,
+    /// Its index in its iteration's batch (below the number of candidates: it is that candidate).
+    pub best_sample: usize,
+    /// It is the previous plan's best, kept ([`CemConfig::keep_best`]).
+    pub best_kept: bool,
     /// Best cost of each iteration of this plan (first `iterations` entries valid).
     pub cost_per_iteration: Vec<f64>,
     /// Elite-weighted mean cost of each iteration.
@@ -139,6 +152,10 @@ struct IterShared<'a> {
     tick: u64,
     iteration: u64,
     batch: usize,
+    /// Free parameters that replace the first samples of block 0 before the constraints.
+    candidates: &'a [[f64; NFREE]],
+    /// The previous plan's best ([`CemConfig::keep_best`]), placed after the candidates and followed by the mean.
+    kept: Option<&'a [f64; NFREE]>,
 }
 
 /// SplitMix64 finaliser: decorrelates the stream seeds.
@@ -172,6 +189,10 @@ pub struct Cem<E: Evaluator> {
     base_rows: Option<GridBasis>,
     order: Vec<u32>,
     cost_flat: Vec<f64>,
+    candidates: [[f64; NFREE]; MAX_CANDIDATES],
+    n_candidates: usize,
+    /// The previous plan's best, on the current window ([`CemConfig::keep_best`]).
+    kept: Option<[f64; NFREE]>,
     result: CemResult,
 }
 
@@ -311,11 +332,16 @@ impl<E: Evaluator> Cem<E> {
             base_rows: None,
             order: (0..cfg.batch as u32).collect(),
             cost_flat: vec![0.0; cfg.batch],
+            candidates: [[0.0; NFREE]; MAX_CANDIDATES],
+            n_candidates: 0,
+            kept: None,
             result: CemResult {
                 best: [0.0; NFREE],
                 cost: f64::INFINITY,
                 terms: [0.0; MAX_TERMS],
                 min_clearance: f64::INFINITY,
+                best_sample: 0,
+                best_kept: false,
                 cost_per_iteration: Vec::with_capacity(cfg.iterations),
                 mean_elite_cost: Vec::with_capacity(cfg.iterations),
             },
@@ -354,6 +380,20 @@ impl<E: Evaluator> Cem<E> {
         &self.sigma
     }
 
+    /// Candidate trajectories for the following plans: each iteration's first samples are these free parameters
+    /// (constrained like every sample) instead of draws, so the cost weighs them against the draws. At most
+    /// [`MAX_CANDIDATES`] (and at most the batch) are used; an empty slice turns them off. The draws of the other
+    /// samples do not change, so plans stay reproducible from the seed and the candidates.
+    pub fn set_candidates(&mut self, candidates: &[[f64; NFREE]]) {
+        let n = candidates.len().min(MAX_CANDIDATES).min(
+            self.cfg
+                .batch
+                .saturating_sub(2 * usize::from(self.cfg.keep_best)),
+        );
+        self.candidates[..n].copy_from_slice(&candidates[..n]);
+        self.n_candidates = n;
+    }
+
     /// Forgets the distribution: the next plan starts from the braking trajectory and Σ = sigma_init·I.
     pub fn reset(&mut self) {
         self.window = None;
@@ -377,17 +417,13 @@ impl<E: Evaluator> Cem<E> {
             None => {
                 self.mu = window.braking();
                 self.reset_sigma();
+                self.kept = None;
             }
             Some((p, e)) => {
                 let m = time_shift_matrix_affine(e / p.horizon, window.horizon / p.horizon);
-                for j in 0..DOF {
-                    let c = p.coefficients(j, &self.mu);
-                    let f = &mut self.mu[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT];
-                    for (k, slot) in f.iter_mut().take(5).enumerate() {
-                        let i = k + 3;
-                        *slot = (0..NC).map(|l| m[i][l] * c[l]).sum();
-                    }
-                    f[5] = c[NC - 1];
+                shift_free(&p, &m, &mut self.mu);
+                if let Some(k) = self.kept.as_mut() {
+                    shift_free(&p, &m, k);
                 }
                 for i in 0..NFREE {
                     let d = self.sigma[(i, i)];
@@ -396,6 +432,9 @@ impl<E: Evaluator> Cem<E> {
                     }
                 }
             }
+        }
+        if !self.cfg.keep_best {
+            self.kept = None;
         }
         self.window = Some(*window);
     }
@@ -476,6 +515,8 @@ impl<E: Evaluator> Cem<E> {
         let n_elite = ((self.cfg.elite * batch as f64).round() as usize).clamp(1, batch);
         for it in 0..self.cfg.iterations {
             self.factor();
+            let kept = if it == 0 { self.kept.as_ref() } else { None };
+            let kept_lane = kept.is_some().then_some(self.n_candidates);
             let shared = IterShared {
                 mu: &self.mu,
                 chol: &self.chol,
@@ -486,6 +527,8 @@ impl<E: Evaluator> Cem<E> {
                 tick,
                 iteration: it as u64,
                 batch,
+                candidates: &self.candidates[..self.n_candidates],
+                kept,
             };
             let ev = &self.evaluator;
             let steps = self.steps;
@@ -578,10 +621,15 @@ impl<E: Evaluator> Cem<E> {
                 self.result.cost = c_min;
                 self.result.terms = blk.costs.terms[lane];
                 self.result.min_clearance = blk.costs.min_clearance[lane];
+                self.result.best_sample = best;
+                self.result.best_kept = Some(best) == kept_lane;
             }
             self.result.cost_per_iteration.push(c_min);
             self.result.mean_elite_cost.push(mean_cost / wsum);
             on_iteration(it, c_min);
+        }
+        if self.cfg.keep_best {
+            self.kept = Some(self.result.best);
         }
         &self.result
     }
@@ -602,6 +650,20 @@ impl<E: Evaluator> SimdKernel for BlockJob<'_, '_, E> {
     #[inline(always)]
     fn run(self) {
         run_block(self.sh, self.ev, self.steps, self.b, self.blk)
+    }
+}
+
+/// Re-expresses free parameters of window `prev` on the next window through the time-shift matrix `m`: c_3..c_7
+/// from the shifted polynomial, the end position kept (the start coefficients are the new window's).
+fn shift_free(prev: &Window, m: &[[f64; NC]; NC], free: &mut [f64; NFREE]) {
+    for j in 0..DOF {
+        let c = prev.coefficients(j, free);
+        let f = &mut free[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT];
+        for (k, slot) in f.iter_mut().take(5).enumerate() {
+            let i = k + 3;
+            *slot = (0..NC).map(|l| m[i][l] * c[l]).sum();
+        }
+        f[5] = c[NC - 1];
     }
 }
 
@@ -635,6 +697,14 @@ fn run_block<E: Evaluator>(
             }
         }
         x[r] = acc;
+    }
+    if b == 0 {
+        let mean = sh.kept.is_some().then_some(sh.mu);
+        for (l, c) in sh.candidates.iter().chain(sh.kept).chain(mean).enumerate() {
+            for k in 0..NFREE {
+                x[k][l] = c[k];
+            }
+        }
     }
     let w = sh.window;
     for j in 0..DOF {

@@ -15,7 +15,10 @@ pub enum Term {
     Goal,
     /// Σ w_i · 2·arccos(|q̂_tcp,i · q̂_goal|) (rad).
     Orientation,
-    /// Discrete control barrier over every included pair: Σ max(0, (1−γ)·d_i − d_{i+1}) + Σ 𝟙(d_i < 0).
+    /// Discrete control barrier over every included pair: Σ max(0, (1−γ)·d_i − d_{i+1}) + Σ 𝟙(d_i < 0)·(1 − d_i/s),
+    /// s = [`PENETRATION_SCALE`]. The thesis' indicator counts the grid points in collision; the depth factor
+    /// (our addition) also ranks samples by how deep they are, which matters inside a safety distance (the
+    /// `collision.padding`), where d < 0 is not a contact and every sample may start inside it.
     Collision,
     /// Push: Σ |cos∠(Δ_eo, Δ_og) − 1|, Δ_eo = object − tcp, Δ_og = pad − object in the table plane.
     Align,
@@ -41,6 +44,9 @@ impl Term {
         }
     }
 }
+
+/// Penetration depth (m) that costs as much as one more grid point inside an obstacle or its safety distance.
+pub const PENETRATION_SCALE: f32 = 0.01;
 
 /// Distance behind the object the TCP aims for in the push task (m).
 const PUSH_BEHIND: f32 = 0.05;
@@ -262,10 +268,11 @@ impl WorldEvaluator {
                 }
                 Term::Collision => {
                     let keep = 1.0 - m.gamma;
+                    let per_m = 1.0 / PENETRATION_SCALE;
                     for k in 0..n {
                         for &p in &m.pairs {
                             let d = ld(out.dist(k, p as usize));
-                            a = a + d.lt_select(zero, one, zero);
+                            a = a + d.lt_select(zero, one - d * per_m, zero);
                             if k + 1 < n {
                                 let d1 = ld(out.dist(k + 1, p as usize));
                                 a = a + (d * keep - d1).max(zero);

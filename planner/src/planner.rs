@@ -5,10 +5,12 @@
 //! the steady path). World updates (obstacle poses, validity, pushables) and goal changes go through
 //! [`Planner::world_mut`], [`Planner::set_goal`] and [`Planner::set_pad`] between ticks.
 
-use crate::bernstein::{self, DOF, Limits, NC, StartError, StartState, Window};
-use crate::cem::{Cem, CemConfig, CemConfigError, Evaluator, MAX_TERMS};
+use crate::bernstein::{
+    self, DOF, FREE_PER_JOINT, Limits, NC, NFREE, StartError, StartState, Window,
+};
+use crate::cem::{Cem, CemConfig, CemConfigError, Evaluator, MAX_CANDIDATES, MAX_TERMS};
 use crate::cost::{CostError, CostModel, WorldEvaluator};
-use sim_backend::world::{Scene, WorldModel};
+use sim_backend::world::{PairKind, QBlock, RolloutBlock, Scene, WorldModel};
 
 /// The state a plan starts from.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -45,6 +47,12 @@ pub struct Plan {
     pub min_clearance: f64,
     /// Best cost of each CEM iteration of this tick.
     pub cost_per_iteration: Vec<f64>,
+    /// Candidate trajectories in this tick's samples (see [`Planner::escape_candidates`]).
+    pub candidates: usize,
+    /// The best trajectory is candidate `i` (the braking trajectory is 0), or a draw (`None`).
+    pub best_candidate: Option<usize>,
+    /// The best trajectory is the previous plan's best, kept ([`CemConfig::keep_best`]).
+    pub kept: bool,
     /// The start acceleration was reduced to keep the hull velocity within v_max (see [`Window::new`]).
     pub accel_adjusted: bool,
     /// Tick counter (0 for the first plan).
@@ -66,6 +74,10 @@ pub struct Overrides {
     pub seed: Option<u64>,
     /// Initial variance of the free coefficients (rad²).
     pub sigma_init: Option<f64>,
+    /// Escape candidates (see [`Planner::escape_candidates`]).
+    pub escape: Option<bool>,
+    /// Keep the best trajectory among the samples ([`CemConfig::keep_best`]).
+    pub keep_best: Option<bool>,
 }
 
 /// Why a planner cannot be built or cannot plan.
@@ -96,6 +108,23 @@ pub const DEFAULT_SIGMA_INIT: f64 = 0.1;
 /// Default floor of Σ's diagonal kept across warm starts (rad²).
 pub const DEFAULT_SIGMA_FLOOR: f64 = 1e-3;
 
+/// Joint step of the central differences of the clearance gradient (rad).
+const ESCAPE_PROBE: f64 = 1e-3;
+/// How far the escape candidates aim along the clearance gradient, for the joint that moves most (rad). The
+/// candidates are constrained like every sample, so the larger ones are the hardest escape the limits allow.
+const ESCAPE_REACH: [f64; 4] = [0.02, 0.05, 0.12, 0.3];
+// The braking trajectory and the escapes fit; the probe's lanes hold the start and ± a step per joint.
+const _: () = assert!(ESCAPE_REACH.len() < MAX_CANDIDATES);
+const _: () = assert!(2 * DOF < sim_backend::world::LANES);
+
+/// Buffers of the escape candidates: a one-step rollout of the start state and its joint perturbations.
+#[derive(Debug, Clone)]
+struct EscapeProbe {
+    q: QBlock,
+    out: RolloutBlock,
+    candidates: [[f64; NFREE]; MAX_CANDIDATES],
+}
+
 /// The planner of one scene.
 #[derive(Debug)]
 pub struct Planner {
@@ -106,6 +135,7 @@ pub struct Planner {
     tick: u64,
     last_t_ns: Option<u64>,
     plan: Plan,
+    escape: Option<Box<EscapeProbe>>,
 }
 
 impl Planner {
@@ -165,8 +195,16 @@ impl Planner {
             sigma_init: ov.sigma_init.unwrap_or(DEFAULT_SIGMA_INIT),
             sigma_floor: DEFAULT_SIGMA_FLOOR,
             seed: ov.seed.unwrap_or(p.seed),
+            keep_best: ov.keep_best.unwrap_or(p.keep_best),
         };
         let model = CostModel::from_scene(scene, &world)?;
+        let escape = ov.escape.unwrap_or(p.escape).then(|| {
+            Box::new(EscapeProbe {
+                q: QBlock::new(1, DOF),
+                out: RolloutBlock::new(&world, 1),
+                candidates: [[0.0; NFREE]; MAX_CANDIDATES],
+            })
+        });
         let cem = Cem::new(cfg, steps, WorldEvaluator { world, model })?;
         let plan = Plan {
             t0_ns: 0,
@@ -178,6 +216,9 @@ impl Planner {
             terms: [0.0; MAX_TERMS],
             min_clearance: f64::INFINITY,
             cost_per_iteration: Vec::with_capacity(cfg.iterations),
+            candidates: 0,
+            best_candidate: None,
+            kept: false,
             accel_adjusted: false,
             tick: 0,
         };
@@ -189,7 +230,69 @@ impl Planner {
             tick: 0,
             last_t_ns: None,
             plan,
+            escape,
         })
+    }
+
+    /// Escape candidates for a plan from `window` starting at `q`: when the start is inside an obstacle's padding
+    /// (a padded signed distance below 0), the braking trajectory and [`ESCAPE_REACH`]-sized moves along the
+    /// gradient of the clearance, g = Σ over the intruded pairs of depth·∇_q d (central differences), each ending at
+    /// rest. Returns how many were written into the probe (0 outside every padding).
+    ///
+    /// The grid's first point is one dt (0.1 s with the thesis' parameters) ahead, and nothing can leave the padding
+    /// in that time, so the cost barely tells a draw whose first servo periods move away from one that first closes
+    /// in: a plan from random draws alone opens with what is, relative to the obstacle, noise. A candidate that
+    /// leaves as fast as the limits allow gives the cost a sample that leaves early and keeps leaving.
+    fn escape_candidates(&mut self, window: &Window, q0: &[f64; DOF]) -> usize {
+        let Some(probe) = self.escape.as_deref_mut() else {
+            return 0;
+        };
+        let world = &self.cem.evaluator().world;
+        for j in 0..DOF {
+            let lanes = probe.q.q_mut(0, j);
+            for (l, v) in lanes.iter_mut().enumerate() {
+                let mut x = q0[j];
+                if l == 1 + j {
+                    x += ESCAPE_PROBE;
+                } else if l == 1 + DOF + j {
+                    x -= ESCAPE_PROBE;
+                }
+                *v = x as f32;
+            }
+        }
+        world.rollout(&probe.q, &mut probe.out);
+        let mut g = [0.0f64; DOF];
+        let mut inside = false;
+        for (p, info) in world.pairs().iter().enumerate() {
+            if info.excluded || !matches!(info.kind, PairKind::RobotObstacle { .. }) {
+                continue;
+            }
+            let d = probe.out.dist(0, p);
+            let depth = -(d[0] as f64);
+            if depth <= 0.0 {
+                continue;
+            }
+            inside = true;
+            for (j, gj) in g.iter_mut().enumerate() {
+                let diff = d[1 + j] as f64 - d[1 + DOF + j] as f64;
+                *gj += depth * diff / (2.0 * ESCAPE_PROBE);
+            }
+        }
+        if !inside {
+            return 0;
+        }
+        probe.candidates[0] = window.braking();
+        let g_max = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        if !(g_max > 0.0 && g_max.is_finite()) {
+            return 1;
+        }
+        for (c, reach) in probe.candidates[1..].iter_mut().zip(ESCAPE_REACH) {
+            for j in 0..DOF {
+                let target = q0[j] + reach * g[j] / g_max;
+                c[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT].fill(target);
+            }
+        }
+        1 + ESCAPE_REACH.len()
     }
 
     /// One MPC tick: warm start from the previous plan (shifted by the time elapsed since it), run the configured
@@ -211,6 +314,12 @@ impl Planner {
             qdd: state.qdd,
         };
         let window = Window::new(&start, &self.limits, self.dt * self.steps as f64)?;
+        let n = self.escape_candidates(&window, &state.q);
+        let candidates = self
+            .escape
+            .as_deref()
+            .map_or(&[][..], |p| &p.candidates[..n]);
+        self.cem.set_candidates(candidates);
         let elapsed = self
             .last_t_ns
             .and_then(|t| state.t_ns.checked_sub(t))
@@ -240,6 +349,9 @@ impl Planner {
         plan.cost = r.cost;
         plan.terms = r.terms;
         plan.min_clearance = r.min_clearance;
+        plan.candidates = n;
+        plan.best_candidate = (r.best_sample < n).then_some(r.best_sample);
+        plan.kept = r.best_kept;
         plan.cost_per_iteration.clear();
         plan.cost_per_iteration
             .extend_from_slice(&r.cost_per_iteration);

@@ -38,8 +38,13 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// The counting sections of the tests here must not overlap (nextest runs each test in its own process; plain
+/// `cargo test` runs them on threads of one).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn no_allocation_per_iteration_after_warm_up() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let threads: usize = std::env::var("T")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -82,5 +87,50 @@ fn no_allocation_per_iteration_after_warm_up() {
             0,
             "allocations during 300 ticks"
         );
+    });
+}
+
+#[test]
+fn no_allocation_per_planner_tick_with_escape_candidates() {
+    use glam::{DQuat, DVec3};
+    use planner::{Overrides, PlanState, Planner};
+    use sim_backend::world::{Iso, Scene};
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let path =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/scenes/reaction.toml");
+    let scene = Scene::load(&path).unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut p = Planner::new(&scene, &Overrides::default()).unwrap();
+        let mut state = PlanState::default();
+        state.q.copy_from_slice(&scene.start_q);
+        // The sphere right beside the gripper, inside its safety distance: every tick adds escape candidates.
+        let idx = p.world().obstacle_by_name("intruder").unwrap();
+        let tcp = p.world().robot().fk(&state.q).tcp_position;
+        let pose = Iso::from_pos_quat(tcp + DVec3::new(0.1, 0.0, 0.07), DQuat::IDENTITY);
+        p.world_mut().set_obstacle_pose(idx, &pose);
+        let mut candidates = 0;
+        let mut tick = |p: &mut Planner, state: &mut PlanState| {
+            let plan = p.tick(state).unwrap();
+            candidates += plan.candidates;
+            state.t_ns += 8_000_000;
+        };
+        for _ in 0..20 {
+            tick(&mut p, &mut state);
+        }
+        COUNTING.store(true, Ordering::SeqCst);
+        for _ in 0..100 {
+            tick(&mut p, &mut state);
+        }
+        COUNTING.store(false, Ordering::SeqCst);
+        assert_eq!(
+            ALLOCS.load(Ordering::SeqCst),
+            0,
+            "allocations during 100 planner ticks"
+        );
+        assert_eq!(candidates, 120 * 5, "the sphere was not inside the padding");
     });
 }

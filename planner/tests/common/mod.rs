@@ -60,6 +60,7 @@ pub fn config(batch: usize, iterations: usize) -> CemConfig {
         sigma_init: 0.05,
         sigma_floor: 1e-3,
         seed: 42,
+        keep_best: true,
     }
 }
 

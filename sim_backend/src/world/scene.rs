@@ -277,10 +277,21 @@ pub struct PlannerParams {
     /// Bernstein polynomial order.
     #[serde(default = "default_order")]
     pub order: usize,
+    /// Escape candidates: when the start state is inside an obstacle's padding, the MPC planner adds the braking
+    /// trajectory and trajectories along the clearance gradient to every iteration's samples (the cost still picks).
+    #[serde(default = "default_true")]
+    pub escape: bool,
+    /// Keep the best trajectory so far among each iteration's samples (the previous plan's, shifted, in the first).
+    #[serde(default = "default_true")]
+    pub keep_best: bool,
 }
 
 fn default_order() -> usize {
     10
+}
+
+fn default_true() -> bool {
+    true
 }
 
 /// Cost weights; terms not given are 0.
