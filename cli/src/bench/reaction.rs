@@ -23,7 +23,7 @@ pub struct Args {
     /// Scenario name or scene file with a mocap-tracked moving obstacle.
     #[arg(long, default_value = "reaction")]
     scenario: String,
-    /// Seconds to run (the reaction scene brings the obstacle in every 3 s).
+    /// Seconds to run (the reaction scene brings the obstacle in every 4.5 s).
     #[arg(long, default_value_t = 60.0)]
     duration: f64,
     /// Planner and simulator seed.

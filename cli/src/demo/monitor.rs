@@ -11,6 +11,7 @@ use sim_backend::world::geometry::capsule_shape;
 use sim_backend::world::{Iso, Kinematics, PairKind, Scene, WorldModel};
 
 use crate::ops::metrics;
+use planner::prediction::{Prediction, effective_velocity, filter_velocity};
 
 /// One sample of the run, per JointState.
 #[derive(Debug, Clone, Copy)]
@@ -47,8 +48,10 @@ pub struct Monitor {
     world: WorldModel,
     scene: Scene,
     obstacle_pose: Vec<Iso>,
-    /// Per obstacle: measurement time (ns) of its pose and its estimated velocity (m/s).
-    obstacle_motion: Vec<(u64, DVec3)>,
+    /// Per obstacle: the last mocap sample (measurement time, ns; position, m) and the filtered velocity (m/s).
+    obstacle_motion: Vec<(Option<(u64, DVec3)>, DVec3)>,
+    /// The obstacle velocity estimate and prediction: urcem-planner's (the demo runs it with its defaults).
+    prediction: Prediction,
     /// Obstacles with a mocap body: (obstacle index, body name).
     tracked: Vec<(usize, String)>,
     recent_segments: VecDeque<VelocitySegment>,
@@ -131,7 +134,8 @@ impl Monitor {
             t0_ns,
             world: WorldModel::new(scene),
             obstacle_pose: scene.obstacles.iter().map(|o| o.pose).collect(),
-            obstacle_motion: vec![(0, DVec3::ZERO); scene.obstacles.len()],
+            obstacle_motion: vec![(None, DVec3::ZERO); scene.obstacles.len()],
+            prediction: Prediction::default(),
             scene: scene.clone(),
             tracked,
             recent_segments: VecDeque::with_capacity(64),
@@ -238,9 +242,9 @@ impl Monitor {
                 let i = self.tracked[k].0;
                 self.seen_tracked[k] = true;
                 let t = m.header.stamp_ns.saturating_sub(b.age_ns);
-                let (t0, v0) = self.obstacle_motion[i];
-                let v = obstacle_velocity(t0, self.obstacle_pose[i].pos, v0, t, pos);
-                self.obstacle_motion[i] = (t, v);
+                let (last, v0) = self.obstacle_motion[i];
+                let v = filter_velocity(last, v0, t, pos, &self.prediction);
+                self.obstacle_motion[i] = (Some((t, pos)), v);
                 self.obstacle_pose[i] = Iso::from_pos_quat(pos, quat);
                 self.obstacle_trail.push((pos.x, pos.y));
             }
@@ -293,9 +297,14 @@ impl Monitor {
             self.world.pairs().iter().any(|p| match p.kind {
                 PairKind::RobotObstacle { capsule, obstacle } if self.is_tracked(obstacle) => {
                     let o = &self.scene.obstacles[obstacle];
-                    let (t_m, v) = self.obstacle_motion[obstacle];
+                    let (last, v) = self.obstacle_motion[obstacle];
                     let mut pose = self.obstacle_pose[obstacle];
-                    pose.pos += v * (t_k.saturating_sub(t_m) as f64 * 1e-9);
+                    if let Some((t_m, _)) = last
+                        && self.prediction.enabled
+                    {
+                        let v = effective_velocity(v, &self.prediction);
+                        pose.pos += v * (t_k.saturating_sub(t_m) as f64 * 1e-9);
+                    }
                     capsule_shape(&kin.capsules[capsule], &o.shape, &pose) < padding
                 }
                 _ => false,
@@ -303,10 +312,11 @@ impl Monitor {
         })
     }
 
-    /// Whether the command of `js` moves the robot away from the nearest tracked obstacle, compared with the
-    /// command of the plan the obstacle moved into: one servo period ahead, the clearance under the commanded
-    /// velocity exceeds the clearance under that plan's velocity (braking from a motion towards the obstacle
-    /// counts from its first command: the reaction, not the physics of stopping, is measured).
+    /// Whether the command of `js` moves the robot away from the tracked obstacles: one servo period ahead under
+    /// the commanded velocity, the clearance exceeds the clearance now (it moves away outright), or exceeds the
+    /// clearance under the velocity of the plan the obstacle moved into (it approaches less than that plan would:
+    /// braking from a motion towards the obstacle counts from its first command, so the reaction, not the physics
+    /// of stopping, is measured).
     fn moves_away(&self, js: &JointState) -> bool {
         let Some(old) = self.intruded_plan.as_deref() else {
             return false;
@@ -316,7 +326,8 @@ impl Monitor {
         let before: [f64; 6] = std::array::from_fn(|j| js.q[j] + qd_old[j] * 0.008);
         let ahead: [f64; 6] = std::array::from_fn(|j| js.q[j] + js.qd_cmd[j] * 0.008);
         let clearance = |q: &[f64; 6]| self.clearance(&robot.fk(q), true);
-        clearance(&ahead) > clearance(&before) + 1e-9
+        let c_ahead = clearance(&ahead);
+        c_ahead > clearance(&js.q) + 1e-9 || c_ahead > clearance(&before) + 1e-9
     }
 
     /// True clearance (m) of the robot at `kin` to the obstacles at their measured poses (only the tracked ones
@@ -449,25 +460,3 @@ fn planned_qd_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
 /// How far beyond the safety distance the followed plan must have been from a tracked obstacle before its next
 /// intrusion starts a new reaction measurement, m (well above the mocap noise).
 const REARM_M: f64 = 0.01;
-
-/// Time constant of the monitor's obstacle velocity estimate, s.
-const VELOCITY_TAU_S: f64 = 0.03;
-/// A faster apparent motion is a tracking jump (or a teleport), not a motion, m/s.
-const MAX_OBSTACLE_SPEED: f64 = 2.0;
-
-/// Filtered finite-difference velocity of a tracked obstacle from its previous sample (t0, p0, v0) and a new one.
-fn obstacle_velocity(t0: u64, p0: DVec3, v0: DVec3, t: u64, p: DVec3) -> DVec3 {
-    let dt = t.saturating_sub(t0) as f64 * 1e-9;
-    if t0 == 0 || dt <= 0.0 || dt > 0.2 {
-        return if dt <= 0.0 && t0 != 0 {
-            v0
-        } else {
-            DVec3::ZERO
-        };
-    }
-    let raw = (p - p0) / dt;
-    if !raw.is_finite() || raw.length() > MAX_OBSTACLE_SPEED {
-        return DVec3::ZERO;
-    }
-    v0 + (raw - v0) * (1.0 - (-dt / VELOCITY_TAU_S).exp())
-}
