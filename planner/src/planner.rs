@@ -47,7 +47,8 @@ pub struct Plan {
     pub min_clearance: f64,
     /// Best cost of each CEM iteration of this tick.
     pub cost_per_iteration: Vec<f64>,
-    /// Candidate trajectories in this tick's samples (see [`Planner::escape_candidates`]).
+    /// Escape candidates in this tick's samples: the braking trajectory and moves along the clearance gradient, added
+    /// when the start is inside an obstacle's safety distance (0 otherwise).
     pub candidates: usize,
     /// The best trajectory is candidate `i` (the braking trajectory is 0), or a draw (`None`).
     pub best_candidate: Option<usize>,
@@ -74,7 +75,7 @@ pub struct Overrides {
     pub seed: Option<u64>,
     /// Initial variance of the free coefficients (rad²).
     pub sigma_init: Option<f64>,
-    /// Escape candidates (see [`Planner::escape_candidates`]).
+    /// Escape candidates inside a safety distance (the scene's `[planner] escape`).
     pub escape: Option<bool>,
     /// Keep the best trajectory among the samples ([`CemConfig::keep_best`]).
     pub keep_best: Option<bool>,
