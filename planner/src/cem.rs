@@ -95,9 +95,10 @@ pub struct CemConfig {
     /// RNG seed.
     pub seed: u64,
     /// Warm starts keep the previous plan: the first iteration of a warm-started plan also evaluates the previous
-    /// plan's best and the mean, both shifted to the new window, so a plan is never worse than its predecessor
-    /// under the same cost, and a steady scene gives a steady plan instead of a fresh draw every tick (iCEM,
-    /// Pinneri et al. 2020, keeps its elites and adds the mean likewise). Fresh (offline) plans are unaffected.
+    /// plan's best and the mean, both re-expressed on the new window (time-shifted, started from the new state,
+    /// constrained again), so a steady scene gives a steady plan instead of a fresh draw every tick (iCEM, Pinneri
+    /// et al. 2020, keeps its elites and adds the mean likewise). With no time elapsed on the same window a plan is
+    /// never worse than its predecessor under the same cost. Fresh (offline) plans are unaffected.
     pub keep_best: bool,
 }
 
@@ -382,9 +383,10 @@ impl<E: Evaluator> Cem<E> {
 
     /// Candidate trajectories for the following plans: each iteration's first samples are these free parameters
     /// (constrained like every sample) instead of draws, so the cost weighs them against the draws. At most
-    /// [`MAX_CANDIDATES`] (and at most the batch) are used; an empty slice turns them off. The draws of the other
-    /// samples do not change, so plans stay reproducible from the seed and the candidates.
-    pub fn set_candidates(&mut self, candidates: &[[f64; NFREE]]) {
+    /// [`MAX_CANDIDATES`] (and at most the batch, less the two lanes of [`CemConfig::keep_best`]) are used; an empty
+    /// slice turns them off. Returns how many are used. The draws of the other samples do not change, so plans stay
+    /// reproducible from the seed and the candidates.
+    pub fn set_candidates(&mut self, candidates: &[[f64; NFREE]]) -> usize {
         let n = candidates.len().min(MAX_CANDIDATES).min(
             self.cfg
                 .batch
@@ -392,6 +394,7 @@ impl<E: Evaluator> Cem<E> {
         );
         self.candidates[..n].copy_from_slice(&candidates[..n]);
         self.n_candidates = n;
+        n
     }
 
     /// Forgets the distribution: the next plan starts from the braking trajectory and Σ = sigma_init·I.

@@ -50,7 +50,7 @@ pub struct Plan {
     /// Escape candidates in this tick's samples: the braking trajectory and moves along the clearance gradient, added
     /// when the start is inside an obstacle's safety distance (0 otherwise).
     pub candidates: usize,
-    /// The best trajectory is candidate `i` (the braking trajectory is 0), or a draw (`None`).
+    /// The best trajectory is escape candidate `i` (the braking trajectory is 0), or not a candidate (`None`).
     pub best_candidate: Option<usize>,
     /// The best trajectory is the previous plan's best, kept ([`CemConfig::keep_best`]).
     pub kept: bool,
@@ -236,9 +236,11 @@ impl Planner {
     }
 
     /// Escape candidates for a plan from `window` starting at `q`: when the start is inside an obstacle's padding
-    /// (a padded signed distance below 0), the braking trajectory and [`ESCAPE_REACH`]-sized moves along the
-    /// gradient of the clearance, g = Σ over the intruded pairs of depth·∇_q d (central differences), each ending at
-    /// rest. Returns how many were written into the probe (0 outside every padding).
+    /// (a padded signed distance below 0, in the world model as the first grid point sees it: a moving obstacle
+    /// swept to where it is predicted one step ahead, an invalid one inflated), the braking trajectory and
+    /// [`ESCAPE_REACH`]-sized moves along the gradient of the clearance, g = Σ over the intruded pairs of
+    /// depth·∇_q d (central differences), each ending at rest. Returns how many were written into the probe (0
+    /// outside every padding).
     ///
     /// The grid's first point is one dt (0.1 s with the thesis' parameters) ahead, and nothing can leave the padding
     /// in that time, so the cost barely tells a draw whose first servo periods move away from one that first closes
@@ -284,7 +286,7 @@ impl Planner {
         }
         probe.candidates[0] = window.braking();
         let g_max = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        if !(g_max > 0.0 && g_max.is_finite()) {
+        if !(g_max > 0.0 && g.iter().all(|x| x.is_finite())) {
             return 1;
         }
         for (c, reach) in probe.candidates[1..].iter_mut().zip(ESCAPE_REACH) {
@@ -320,7 +322,7 @@ impl Planner {
             .escape
             .as_deref()
             .map_or(&[][..], |p| &p.candidates[..n]);
-        self.cem.set_candidates(candidates);
+        let n = self.cem.set_candidates(candidates);
         let elapsed = self
             .last_t_ns
             .and_then(|t| state.t_ns.checked_sub(t))

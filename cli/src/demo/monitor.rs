@@ -312,11 +312,11 @@ impl Monitor {
         })
     }
 
-    /// Whether the command of `js` moves the robot away from the tracked obstacles: one servo period ahead under
-    /// the commanded velocity, the clearance exceeds the clearance now (it moves away outright), or exceeds the
-    /// clearance under the velocity of the plan the obstacle moved into (it approaches less than that plan would:
-    /// braking from a motion towards the obstacle counts from its first command, so the reaction, not the physics
-    /// of stopping, is measured).
+    /// Whether the command of `js` moves the robot away from the tracked obstacles, compared with the command of
+    /// the plan the obstacle moved into: one servo period ahead, the clearance under the commanded velocity exceeds
+    /// the clearance under that plan's velocity (braking from a motion towards the obstacle counts from its first
+    /// command: the reaction, not the physics of stopping, is measured; and a plan that merely goes on receding as
+    /// the old one did is no reaction).
     fn moves_away(&self, js: &JointState) -> bool {
         let Some(old) = self.intruded_plan.as_deref() else {
             return false;
@@ -326,8 +326,7 @@ impl Monitor {
         let before: [f64; 6] = std::array::from_fn(|j| js.q[j] + qd_old[j] * 0.008);
         let ahead: [f64; 6] = std::array::from_fn(|j| js.q[j] + js.qd_cmd[j] * 0.008);
         let clearance = |q: &[f64; 6]| self.clearance(&robot.fk(q), true);
-        let c_ahead = clearance(&ahead);
-        c_ahead > clearance(&js.q) + 1e-9 || c_ahead > clearance(&before) + 1e-9
+        clearance(&ahead) > clearance(&before) + 1e-9
     }
 
     /// True clearance (m) of the robot at `kin` to the obstacles at their measured poses (only the tracked ones
@@ -442,7 +441,7 @@ impl Monitor {
     }
 }
 
-/// The segment's planned positions at CLOCK_MONOTONIC `t_ns`, linearly interpolated (held before its start and
+/// The segment's planned positions at CLOCK_MONOTONIC `t_ns`, as the servo samples them (held before its start and
 /// past its end).
 fn planned_q_at(s: &VelocitySegment, t_ns: u64) -> [f64; 6] {
     metrics::planned_q_at(s, t_ns).unwrap_or(if t_ns < s.t0_ns {

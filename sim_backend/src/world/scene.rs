@@ -277,8 +277,9 @@ pub struct PlannerParams {
     /// Bernstein polynomial order.
     #[serde(default = "default_order")]
     pub order: usize,
-    /// Escape candidates: when the start state is inside an obstacle's padding, the MPC planner adds the braking
-    /// trajectory and trajectories along the clearance gradient to every iteration's samples (the cost still picks).
+    /// Escape candidates: when the start state is inside an obstacle's padding (as the world model sees it: moving
+    /// obstacles swept one step ahead, invalid ones inflated), the MPC planner adds the braking trajectory and
+    /// trajectories along the clearance gradient to every iteration's samples (the cost still picks).
     #[serde(default = "default_true")]
     pub escape: bool,
     /// Keep the best trajectory so far among each iteration's samples (the previous plan's, shifted, in the first).
