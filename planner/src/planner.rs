@@ -239,14 +239,24 @@ impl Planner {
     /// (a padded signed distance below 0, in the world model as the first grid point sees it: a moving obstacle
     /// swept to where it is predicted one step ahead, an invalid one inflated), the braking trajectory and
     /// [`ESCAPE_REACH`]-sized moves along the gradient of the clearance, g = Σ over the intruded pairs of
-    /// depth·∇_q d (central differences), each ending at rest. Returns how many were written into the probe (0
-    /// outside every padding).
+    /// depth·∇_q d (central differences), each ending at rest. Hands them to the CEM for this plan and returns how
+    /// many it uses (0 outside every padding).
     ///
     /// The grid's first point is one dt (0.1 s with the thesis' parameters) ahead, and nothing can leave the padding
     /// in that time, so the cost barely tells a draw whose first servo periods move away from one that first closes
     /// in: a plan from random draws alone opens with what is, relative to the obstacle, noise. A candidate that
     /// leaves as fast as the limits allow gives the cost a sample that leaves early and keeps leaving.
     fn escape_candidates(&mut self, window: &Window, q0: &[f64; DOF]) -> usize {
+        let n = self.write_escape_candidates(window, q0);
+        let candidates = self
+            .escape
+            .as_deref()
+            .map_or(&[][..], |p| &p.candidates[..n]);
+        self.cem.set_candidates(candidates)
+    }
+
+    /// The candidates of [`Planner::escape_candidates`], written into the probe; returns how many.
+    fn write_escape_candidates(&mut self, window: &Window, q0: &[f64; DOF]) -> usize {
         let Some(probe) = self.escape.as_deref_mut() else {
             return 0;
         };
@@ -318,11 +328,6 @@ impl Planner {
         };
         let window = Window::new(&start, &self.limits, self.dt * self.steps as f64)?;
         let n = self.escape_candidates(&window, &state.q);
-        let candidates = self
-            .escape
-            .as_deref()
-            .map_or(&[][..], |p| &p.candidates[..n]);
-        let n = self.cem.set_candidates(candidates);
         let elapsed = self
             .last_t_ns
             .and_then(|t| state.t_ns.checked_sub(t))

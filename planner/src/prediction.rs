@@ -29,8 +29,50 @@ impl Default for Prediction {
     }
 }
 
+/// The motion estimate of one tracked obstacle: its last sample and its filtered velocity.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Track {
+    /// Measurement time (CLOCK_MONOTONIC ns) and position (m) of the last sample folded in.
+    last: Option<(u64, DVec3)>,
+    /// Filtered velocity, m/s.
+    velocity: DVec3,
+}
+
+impl Track {
+    /// Folds in a sample measured at `t` (ns) at `p` (m). A sample not newer than the last one changes nothing and
+    /// returns false.
+    pub fn update(&mut self, t: u64, p: DVec3, cfg: &Prediction) -> bool {
+        if self.last.is_some_and(|(t0, _)| t <= t0) {
+            return false;
+        }
+        self.velocity = filter_velocity(self.last, self.velocity, t, p, cfg);
+        self.last = Some((t, p));
+        true
+    }
+
+    /// Forgets the estimate (the body was lost: its motion from here is unknown).
+    pub fn reset(&mut self) {
+        *self = Self::default();
+    }
+
+    /// Measurement time (ns) and position (m) of the last sample.
+    pub fn last(&self) -> Option<(u64, DVec3)> {
+        self.last
+    }
+
+    /// The velocity to predict with, m/s: zero with prediction off or before any sample, else the filtered
+    /// velocity with the deadband taken off and the clamp applied.
+    pub fn predicted(&self, cfg: &Prediction) -> DVec3 {
+        if cfg.enabled && self.last.is_some() {
+            effective_velocity(self.velocity, cfg)
+        } else {
+            DVec3::ZERO
+        }
+    }
+}
+
 /// First-order filter of the finite-difference velocity, m/s.
-pub fn filter_velocity(
+fn filter_velocity(
     last: Option<(u64, DVec3)>,
     v: DVec3,
     t: u64,
@@ -59,7 +101,7 @@ pub fn filter_velocity(
 }
 
 /// The velocity used for prediction: the filtered one with the deadband taken off and the clamp applied, m/s.
-pub fn effective_velocity(v: DVec3, cfg: &Prediction) -> DVec3 {
+fn effective_velocity(v: DVec3, cfg: &Prediction) -> DVec3 {
     let speed = v.length();
     if !speed.is_finite() || speed <= cfg.deadband {
         return DVec3::ZERO;
@@ -81,14 +123,12 @@ mod tests {
 
     /// Feeds samples every 1/120 s of p(t) and returns the effective velocity.
     fn track(p: impl Fn(f64) -> DVec3, n: usize) -> DVec3 {
-        let (mut last, mut v) = (None, DVec3::ZERO);
+        let mut track = Track::default();
         for k in 0..n {
             let t = 1_000_000_000 + (k as f64 / 120.0 * 1e9) as u64;
-            let x = p(k as f64 / 120.0);
-            v = filter_velocity(last, v, t, x, &CFG);
-            last = Some((t, x));
+            assert!(track.update(t, p(k as f64 / 120.0), &CFG));
         }
-        effective_velocity(v, &CFG)
+        track.predicted(&CFG)
     }
 
     #[test]

@@ -11,7 +11,7 @@ use sim_backend::world::geometry::capsule_shape;
 use sim_backend::world::{Iso, Kinematics, PairKind, Scene, WorldModel};
 
 use crate::ops::metrics;
-use planner::prediction::{Prediction, effective_velocity, filter_velocity};
+use planner::prediction::{Prediction, Track};
 
 /// One sample of the run, per JointState.
 #[derive(Debug, Clone, Copy)]
@@ -48,8 +48,8 @@ pub struct Monitor {
     world: WorldModel,
     scene: Scene,
     obstacle_pose: Vec<Iso>,
-    /// Per obstacle: the last mocap sample (measurement time, ns; position, m) and the filtered velocity (m/s).
-    obstacle_motion: Vec<(Option<(u64, DVec3)>, DVec3)>,
+    /// Per obstacle: its motion estimate from the mocap samples.
+    obstacle_motion: Vec<Track>,
     /// The obstacle velocity estimate and prediction: urcem-planner's (the demo runs it with its defaults).
     prediction: Prediction,
     /// Obstacles with a mocap body: (obstacle index, body name).
@@ -134,7 +134,7 @@ impl Monitor {
             t0_ns,
             world: WorldModel::new(scene),
             obstacle_pose: scene.obstacles.iter().map(|o| o.pose).collect(),
-            obstacle_motion: vec![(None, DVec3::ZERO); scene.obstacles.len()],
+            obstacle_motion: vec![Track::default(); scene.obstacles.len()],
             prediction: Prediction::default(),
             scene: scene.clone(),
             tracked,
@@ -242,9 +242,7 @@ impl Monitor {
                 let i = self.tracked[k].0;
                 self.seen_tracked[k] = true;
                 let t = m.header.stamp_ns.saturating_sub(b.age_ns);
-                let (last, v0) = self.obstacle_motion[i];
-                let v = filter_velocity(last, v0, t, pos, &self.prediction);
-                self.obstacle_motion[i] = (Some((t, pos)), v);
+                self.obstacle_motion[i].update(t, pos, &self.prediction);
                 self.obstacle_pose[i] = Iso::from_pos_quat(pos, quat);
                 self.obstacle_trail.push((pos.x, pos.y));
             }
@@ -297,12 +295,10 @@ impl Monitor {
             self.world.pairs().iter().any(|p| match p.kind {
                 PairKind::RobotObstacle { capsule, obstacle } if self.is_tracked(obstacle) => {
                     let o = &self.scene.obstacles[obstacle];
-                    let (last, v) = self.obstacle_motion[obstacle];
+                    let track = &self.obstacle_motion[obstacle];
                     let mut pose = self.obstacle_pose[obstacle];
-                    if let Some((t_m, _)) = last
-                        && self.prediction.enabled
-                    {
-                        let v = effective_velocity(v, &self.prediction);
+                    if let Some((t_m, _)) = track.last() {
+                        let v = track.predicted(&self.prediction);
                         pose.pos += v * (t_k.saturating_sub(t_m) as f64 * 1e-9);
                     }
                     capsule_shape(&kin.capsules[capsule], &o.shape, &pose) < padding

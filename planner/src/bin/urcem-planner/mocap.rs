@@ -5,17 +5,15 @@ use planner::Planner;
 use shm_types::{BodyRole, MocapFrame};
 use sim_backend::world::{Iso, Scene};
 
-use planner::prediction::{Prediction, effective_velocity, filter_velocity};
+use planner::prediction::{Prediction, Track};
 
 /// One obstacle that follows a mocap body.
 #[derive(Debug, Clone)]
 struct ObstacleLink {
     obstacle: usize,
     body: String,
-    /// Measurement time (CLOCK_MONOTONIC ns) and position of the last valid sample.
-    last: Option<(u64, DVec3)>,
-    /// Filtered velocity, m/s.
-    velocity: DVec3,
+    /// The last valid sample and the filtered velocity.
+    track: Track,
     /// Whether the world model currently has this obstacle valid (not inflated).
     valid: bool,
 }
@@ -40,8 +38,7 @@ impl MocapLinks {
                 o.mocap_body.clone().map(|body| ObstacleLink {
                     obstacle: i,
                     body,
-                    last: None,
-                    velocity: DVec3::ZERO,
+                    track: Track::default(),
                     valid: false,
                 })
             })
@@ -72,16 +69,13 @@ impl MocapLinks {
             if let Some(link) = self.obstacles.iter_mut().find(|l| l.body == name) {
                 let world = planner.world_mut();
                 if b.is_valid() && b.role != BodyRole::Goal as u32 {
-                    if link.last.is_some_and(|(t, _)| measured <= t) {
+                    if !link.track.update(measured, pos, &self.prediction) {
                         continue; // the same sample again, or an older one
                     }
                     world.set_obstacle_pose(
                         link.obstacle,
                         &Iso::from_pos_quat(pos, quat.normalize()),
                     );
-                    link.velocity =
-                        filter_velocity(link.last, link.velocity, measured, pos, &self.prediction);
-                    link.last = Some((measured, pos));
                     if !link.valid {
                         world.set_obstacle_valid(link.obstacle, true);
                         link.valid = true;
@@ -90,8 +84,7 @@ impl MocapLinks {
                     world.set_obstacle_valid(link.obstacle, false);
                     link.valid = false;
                     // Lost: its motion is unknown from here (the inflation covers it); restart the estimate.
-                    link.velocity = DVec3::ZERO;
-                    link.last = None;
+                    link.track.reset();
                 }
             }
             if let Some(p) = self.pushables.iter().find(|l| l.1 == name)
@@ -108,7 +101,8 @@ impl MocapLinks {
         let mut invalid = 0;
         for link in &mut self.obstacles {
             let fresh = link
-                .last
+                .track
+                .last()
                 .is_some_and(|(t, _)| now.saturating_sub(t) <= timeout_ns);
             if link.valid && !fresh {
                 tracing::warn!(
@@ -118,8 +112,7 @@ impl MocapLinks {
                 );
                 planner.world_mut().set_obstacle_valid(link.obstacle, false);
                 link.valid = false;
-                link.velocity = DVec3::ZERO;
-                link.last = None;
+                link.track.reset();
             }
             invalid += u32::from(!link.valid);
         }
@@ -131,10 +124,10 @@ impl MocapLinks {
     pub fn predict(&self, planner: &mut Planner, t_eff: u64, dt: f64) {
         for link in &self.obstacles {
             let world = planner.world_mut();
-            match link.last {
+            match link.track.last() {
                 Some((t, _)) if self.prediction.enabled && link.valid => {
                     let ahead = t_eff.saturating_sub(t) as f64 * 1e-9;
-                    let v = effective_velocity(link.velocity, &self.prediction);
+                    let v = link.track.predicted(&self.prediction);
                     world.set_obstacle_motion(link.obstacle, v, ahead + dt, dt);
                 }
                 _ => {
