@@ -282,8 +282,9 @@ pub struct PlannerParams {
     /// trajectories along the clearance gradient to every iteration's samples (the cost still picks).
     #[serde(default = "default_true")]
     pub escape: bool,
-    /// Keep the best trajectory so far among each iteration's samples (the previous plan's, shifted, in the first).
-    #[serde(default = "default_true")]
+    /// Warm starts also evaluate the previous plan's best and the mean (steady holding; greedy, so it can stall in
+    /// a local minimum on the way to a goal: off by default, on for holding tasks such as the reaction scene).
+    #[serde(default)]
     pub keep_best: bool,
 }
 
