@@ -42,7 +42,7 @@ impl Kind {
 /// Detects the kind of a config from its top-level keys.
 pub fn detect(file: &Path, text: &str) -> Result<Kind, String> {
     let table: toml::Table =
-        toml::from_str(text).map_err(|e| format!("{}: not valid TOML: {e}", file.display()))?;
+        shm_types::config_error::parse_toml(Some(file), text).map_err(|e| e.to_string())?;
     let robot = table.get("robot").and_then(|v| v.as_table());
     if robot.is_some_and(|r| r.contains_key("urdf"))
         || table.contains_key("obstacles")
@@ -82,7 +82,7 @@ pub fn check(file: &Path, kind: Kind) -> Result<(), String> {
             .map(|_| ())
             .map_err(|e| e.to_string()),
         Kind::Planner => {
-            let cfg = planner::config::PlannerConfig::load(file).map_err(|e| format!("{e:#}"))?;
+            let cfg = planner::config::PlannerConfig::load(file).map_err(|e| e.to_string())?;
             sim_backend::world::Scene::load(&cfg.scene)
                 .map(|_| ())
                 .map_err(|e| format!("{}: key `scene`: {e}", file.display()))
@@ -100,8 +100,8 @@ pub fn check_all(
         .map(|f| {
             let k = match kind {
                 Some(k) => Ok(k),
-                None => std::fs::read_to_string(f)
-                    .map_err(|e| format!("{}: cannot read: {e}", f.display()))
+                None => shm_types::config_error::read(f)
+                    .map_err(|e| e.to_string())
                     .and_then(|text| detect(f, &text)),
             };
             match k {
@@ -208,6 +208,26 @@ mod tests {
                 &err[..err.len().min(400)]
             );
         }
+        // An unknown key and a syntax error: file, line, key (and the allowed keys) on one line.
+        let bad = dir.join("servo-unknown.toml");
+        std::fs::write(&bad, servo.replace("[robot]\n", "[robot]\nhots = 1\n")).unwrap();
+        let r = check_all(std::slice::from_ref(&bad), None);
+        let err = r[0].2.as_ref().unwrap_err();
+        assert!(
+            err.contains("servo-unknown.toml: line ")
+                && err.contains("key `robot.hots`")
+                && err.contains("`host`")
+                && !err.contains('\n'),
+            "{err}"
+        );
+        let bad = dir.join("broken.toml");
+        std::fs::write(&bad, "[robot\nhost = 1\n").unwrap();
+        let r = check_all(std::slice::from_ref(&bad), None);
+        let err = r[0].2.as_ref().unwrap_err();
+        assert!(
+            err.contains("broken.toml: line 1, column ") && err.contains("not valid TOML"),
+            "{err}"
+        );
         let unknown = dir.join("what.toml");
         std::fs::write(&unknown, "x = 1\n").unwrap();
         let r = check_all(std::slice::from_ref(&unknown), None);

@@ -6,6 +6,7 @@ mod bench;
 mod check_config;
 mod demo;
 mod episode;
+mod fit_collision;
 mod operator;
 mod ops;
 mod plan;
@@ -39,6 +40,8 @@ enum Command {
     Replay(replay::Args),
     /// Validate config files before a start.
     CheckConfig(check_config::Args),
+    /// Fit the planner's collision capsules to the official meshes (URDF) or a tool's shapes, and write them.
+    FitCollision(fit_collision::Args),
     /// Acknowledge urcem-servo's fault: resume once nothing blocks motion (unlocks a protective stop when allowed).
     Ack(operator::Args),
     /// Operator stop: urcem-servo stops the arm and holds it until `urcem ack`.
@@ -62,6 +65,7 @@ fn main() -> std::process::ExitCode {
         Command::Report(a) => report::run(a),
         Command::Replay(a) => replay::run(a),
         Command::CheckConfig(a) => check_config::run(a),
+        Command::FitCollision(a) => fit_collision::run(a),
         Command::Ack(a) => operator::run_ack(a),
         Command::Stop(a) => operator::run_stop(a),
     };

@@ -132,81 +132,45 @@ fn evaluate(planner: &Planner, scene: &Scene, plan: &Plan) -> Evaluation {
     }
 }
 
-use crate::report::range;
-
-type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
-
-fn line_chart(
-    area: &Area<'_>,
-    title: &str,
-    xl: &str,
-    yl: &str,
-    data: &[(f64, f64)],
-    color: RGBColor,
-) -> anyhow::Result<()> {
-    let e = |e: &dyn std::fmt::Display| anyhow::anyhow!("{e}");
-    let (x0, x1) = range(data.iter().map(|p| p.0));
-    let (y0, y1) = range(data.iter().map(|p| p.1));
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 20))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|x| e(&x))?;
-    chart
-        .configure_mesh()
-        .x_desc(xl)
-        .y_desc(yl)
-        .draw()
-        .map_err(|x| e(&x))?;
-    chart
-        .draw_series(LineSeries::new(
-            data.iter().copied().filter(|p| p.1.is_finite()),
-            &color,
-        ))
-        .map_err(|x| e(&x))?;
-    Ok(())
-}
+use crate::report::{Area, line_chart, png};
 
 fn write_plot(path: &Path, costs: &[f64], ev: &Evaluation) -> anyhow::Result<()> {
-    let root = BitMapBackend::new(path, (1200, 800)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let panels = root.split_evenly((2, 2));
-    let cost: Vec<(f64, f64)> = costs
-        .iter()
-        .enumerate()
-        .map(|(i, &c)| ((i + 1) as f64, c))
-        .collect();
-    line_chart(
-        &panels[0],
-        "best cost per iteration",
-        "iteration",
-        "cost",
-        &cost,
-        BLUE,
-    )?;
-    let pe: Vec<(f64, f64)> = ev.grid.iter().map(|g| (g.0, g.1)).collect();
-    line_chart(&panels[1], "TCP position error", "t (s)", "m", &pe, RED)?;
-    let re: Vec<(f64, f64)> = ev.grid.iter().map(|g| (g.0, g.2)).collect();
-    line_chart(
-        &panels[2],
-        "TCP orientation error",
-        "t (s)",
-        "rad",
-        &re,
-        MAGENTA,
-    )?;
-    line_chart(
-        &panels[3],
-        "minimum clearance",
-        "t (s)",
-        "m",
-        &ev.clearance,
-        GREEN,
-    )?;
-    root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(())
+    png(path, (1200, 800), |root: &Area<'_>| {
+        let panels = root.split_evenly((2, 2));
+        let cost: Vec<(f64, f64)> = costs
+            .iter()
+            .enumerate()
+            .map(|(i, &c)| ((i + 1) as f64, c))
+            .collect();
+        line_chart(
+            &panels[0],
+            "best cost per iteration",
+            "iteration",
+            "cost",
+            &cost,
+            BLUE,
+        )?;
+        let pe: Vec<(f64, f64)> = ev.grid.iter().map(|g| (g.0, g.1)).collect();
+        line_chart(&panels[1], "TCP position error", "t (s)", "m", &pe, RED)?;
+        let re: Vec<(f64, f64)> = ev.grid.iter().map(|g| (g.0, g.2)).collect();
+        line_chart(
+            &panels[2],
+            "TCP orientation error",
+            "t (s)",
+            "rad",
+            &re,
+            MAGENTA,
+        )?;
+        line_chart(
+            &panels[3],
+            "minimum clearance",
+            "t (s)",
+            "m",
+            &ev.clearance,
+            GREEN,
+        )?;
+        Ok(())
+    })
 }
 
 fn write_csv(path: &Path, plan: &Plan, ev: &Evaluation) -> anyhow::Result<()> {

@@ -2,8 +2,8 @@
 //! for a 3D view, and optionally a live Foxglove WebSocket server.
 //!
 //! Channels:
-//! - `/urcem/joint_state`, `/urcem/mocap`, `/urcem/segment`, `/urcem/task`, `/urcem/status/{servo,planner,mocap}`:
-//!   the frames as they are (message encoding `urcem-frame-v1`, schema `urcem.<Frame>` in encoding
+//! - `/urcem/joint_state`, `/urcem/mocap`, `/urcem/segment`, `/urcem/task`, `/urcem/status/{servo,planner,mocap}`,
+//!   and `/urcem/truth` (urcem-sim's `WorldTruth`, 500 Hz, when the simulator publishes it): the frames as they are (message encoding `urcem-frame-v1`, schema `urcem.<Frame>` in encoding
 //!   `urcem-layout-v1`, see [`crate::ops::codec`]). `urcem replay` and `urcem report` read these.
 //! - `/tf` (`foxglove.FrameTransforms`): `world → link` per URDF link, from the world model's FK of `JointState.q`.
 //! - `/robot/geometry`, `/scene`, `/mocap/bodies`, `/plan/tcp_path` (`foxglove.SceneUpdate`): the robot's collision
@@ -30,7 +30,7 @@ use shm_types::clock::monotonic_ns;
 use shm_types::ipc::{Domain, Subscriber, SubscriberStats};
 use shm_types::{
     JointState, MocapFrame, MocapStatus, OperatorCommand, PlannerStatus, ServoStatus, TaskCommand,
-    VelocitySegment, cost_term,
+    VelocitySegment, WorldTruth, cost_term,
 };
 use sim_backend::world::{Robot, Scene};
 
@@ -228,6 +228,7 @@ struct Recorder {
     servo: Topic<ServoStatus>,
     planner: Topic<PlannerStatus>,
     mocap_status: Topic<MocapStatus>,
+    truth: Topic<WorldTruth>,
     viz: Option<Viz>,
     plots: Plots,
     last_seg: Option<VelocitySegment>,
@@ -361,6 +362,12 @@ impl Recorder {
             });
             self.sink.write_json(self.plots.mocap, lt, &v)?;
         }
+        // The simulated world's truth (urcem-sim --domain): every frame, for `urcem report`'s verdict.
+        while let Some(f) = self.truth.sub.next_frame().map_err(anyhow::Error::from)? {
+            n += 1;
+            let lt = self.log_time(f.header.stamp_ns, now);
+            Self::write_raw(&mut self.sink, self.truth.chan, lt, &f)?;
+        }
         Ok(n)
     }
 
@@ -415,6 +422,7 @@ impl Recorder {
             (codec::topic::<ServoStatus>(), self.servo.sub.stats()),
             (codec::topic::<PlannerStatus>(), self.planner.sub.stats()),
             (codec::topic::<MocapStatus>(), self.mocap_status.sub.stats()),
+            (codec::topic::<WorldTruth>(), self.truth.sub.stats()),
         ]
     }
 
@@ -426,6 +434,7 @@ impl Recorder {
         let _ = self.servo.sub.clear_wakeups();
         let _ = self.planner.sub.clear_wakeups();
         let _ = self.mocap_status.sub.clear_wakeups();
+        let _ = self.truth.sub.clear_wakeups();
     }
 }
 
@@ -531,6 +540,7 @@ pub fn record(args: &Args) -> anyhow::Result<RecordStats> {
     let servo = Topic::open(&node, &mut sink)?;
     let planner = Topic::open(&node, &mut sink)?;
     let mocap_status = Topic::open(&node, &mut sink)?;
+    let truth = Topic::open(&node, &mut sink)?;
     let plots = Plots {
         servo: sink.add_json_channel(
             "/plot/servo",
@@ -631,6 +641,7 @@ pub fn record(args: &Args) -> anyhow::Result<RecordStats> {
         servo,
         planner,
         mocap_status,
+        truth,
         viz,
         plots,
         last_seg: None,

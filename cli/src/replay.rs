@@ -230,16 +230,59 @@ fn lockstep(
             args.segment_timeout
         );
     }
+    let mut seg_sub = node
+        .subscriber_with_buffer::<VelocitySegment>(64)
+        .context("subscribing to the re-run planner's segments")?;
+    let timeout = Duration::from_secs_f64(args.segment_timeout);
+    walk_lockstep(args, rec, items, stop, true, |_, js, mocap| {
+        for m in mocap {
+            pub_mocap
+                .publish_raw(m)
+                .map_err(|e| anyhow::anyhow!("publishing MocapFrame: {e}"))?;
+        }
+        pub_js
+            .publish_raw(js)
+            .map_err(|e| anyhow::anyhow!("publishing JointState: {e}"))?;
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = seg_sub.next_frame()?
+                && s.planned_from == js.header.seq
+            {
+                return Ok(Ok(s));
+            }
+            if Instant::now() >= deadline || stop.is_set() {
+                return Ok(Err(format!(
+                    "no answer from the planner within {:.1} s (is urcem-planner running in domain `{}` with \
+                     --recorded-clock?)",
+                    args.segment_timeout, args.domain
+                )));
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    })
+}
+
+/// A re-run's answer to one recorded segment: its own segment, or why it has none.
+type Answer = Result<VelocitySegment, String>;
+
+/// The walk both lock-step re-runs share: for each recorded segment in order, the JointState it was planned from
+/// and the mocap frames it had folded in since the previous one go to `rerun`, whose answer is compared with the
+/// recorded segment bit for bit. With `give_up`, three segments without an answer before any identical one end the
+/// run (nothing is re-running).
+fn walk_lockstep(
+    args: &Args,
+    rec: &reader::Recording,
+    items: &[Item],
+    stop: &StopFlag,
+    give_up: bool,
+    mut rerun: impl FnMut(&VelocitySegment, &JointState, &[&MocapFrame]) -> anyhow::Result<Answer>,
+) -> anyhow::Result<ReplayStats> {
     let Recorded {
         segments: recorded,
         joint,
         mocap,
         by_seq,
     } = recorded(args, rec, items)?;
-    let mut seg_sub = node
-        .subscriber_with_buffer::<VelocitySegment>(64)
-        .context("subscribing to the re-run planner's segments")?;
-    let timeout = Duration::from_secs_f64(args.segment_timeout);
     let mut stats = ReplayStats::default();
     let mut next_mocap = 0usize;
     for want in &recorded {
@@ -256,51 +299,28 @@ fn lockstep(
             );
         };
         let upto = frames_upto(want, js, &mocap, next_mocap, by_seq);
-        for m in &mocap[next_mocap..upto] {
-            pub_mocap
-                .publish_raw(m)
-                .map_err(|e| anyhow::anyhow!("publishing MocapFrame: {e}"))?;
-            stats.mocap += 1;
-        }
+        let answer = rerun(want, js, &mocap[next_mocap..upto])?;
+        stats.mocap += (upto - next_mocap) as u64;
         next_mocap = upto;
-        pub_js
-            .publish_raw(js)
-            .map_err(|e| anyhow::anyhow!("publishing JointState: {e}"))?;
         stats.joint_states += 1;
         stats.segments_compared += 1;
-        let deadline = Instant::now() + timeout;
-        let got = loop {
-            if let Some(s) = seg_sub.next_frame()?
-                && s.planned_from == js.header.seq
-            {
-                break Some(s);
-            }
-            if Instant::now() >= deadline || stop.is_set() {
-                break None;
-            }
-            std::thread::sleep(Duration::from_micros(200));
-        };
-        match got {
-            None => {
+        let difference = match answer {
+            Err(why) => {
                 stats.segments_missing += 1;
+                Some(why)
+            }
+            Ok(s) => segment_difference(want, &s),
+        };
+        match difference {
+            None => stats.segments_identical += 1,
+            Some(d) => {
                 if stats.first_difference.is_none() {
-                    stats.first_difference = Some(format!(
-                        "segment {}: no answer from the planner within {:.1} s (is urcem-planner running in                          domain `{}` with --recorded-clock?)",
-                        want.header.seq, args.segment_timeout, args.domain
-                    ));
-                }
-                if stats.segments_missing >= 3 && stats.segments_identical == 0 {
-                    anyhow::bail!("{}", stats.first_difference.clone().unwrap_or_default());
+                    stats.first_difference = Some(format!("segment {}: {d}", want.header.seq));
                 }
             }
-            Some(s) => match segment_difference(want, &s) {
-                None => stats.segments_identical += 1,
-                Some(d) => {
-                    if stats.first_difference.is_none() {
-                        stats.first_difference = Some(format!("segment {}: {d}", want.header.seq));
-                    }
-                }
-            },
+        }
+        if give_up && stats.segments_missing >= 3 && stats.segments_identical == 0 {
+            anyhow::bail!("{}", stats.first_difference.clone().unwrap_or_default());
         }
     }
     Ok(stats)
@@ -425,56 +445,15 @@ fn lockstep_in_process(
         .build()
         .context("starting the rollout threads")?;
     let mut node = planner::PlannerNode::new(&scene, &cfg.node_config())?;
-    let Recorded {
-        segments: recorded,
-        joint,
-        mocap,
-        by_seq,
-    } = recorded(args, rec, items)?;
-    let mut stats = ReplayStats::default();
-    let mut next_mocap = 0usize;
     let mut frames: Vec<MocapFrame> = Vec::with_capacity(planner::node::MOCAP_QUEUE);
-    for want in &recorded {
-        if stop.is_set() {
-            stats.interrupted = true;
-            break;
-        }
-        let Some(js) = joint.get(&want.planned_from) else {
-            anyhow::bail!(
-                "{}: segment {} was planned from JointState {}, which is not in the recording",
-                args.file.display(),
-                want.header.seq,
-                want.planned_from
-            );
-        };
-        let upto = frames_upto(want, js, &mocap, next_mocap, by_seq);
+    walk_lockstep(args, rec, items, stop, false, |_, js, mocap| {
         frames.clear();
-        frames.extend(mocap[next_mocap..upto].iter().map(|m| **m));
-        stats.mocap += frames.len() as u64;
-        next_mocap = upto;
-        stats.joint_states += 1;
-        stats.segments_compared += 1;
-        match pool.install(|| node.tick(js, &frames, None)) {
-            Err(e) => {
-                stats.segments_missing += 1;
-                if stats.first_difference.is_none() {
-                    stats.first_difference = Some(format!(
-                        "segment {}: the re-run planned none ({e})",
-                        want.header.seq
-                    ));
-                }
-            }
-            Ok(out) => match segment_difference(want, &out.segment) {
-                None => stats.segments_identical += 1,
-                Some(d) => {
-                    if stats.first_difference.is_none() {
-                        stats.first_difference = Some(format!("segment {}: {d}", want.header.seq));
-                    }
-                }
-            },
-        }
-    }
-    Ok(stats)
+        frames.extend(mocap.iter().map(|m| **m));
+        Ok(pool
+            .install(|| node.tick(js, &frames, None))
+            .map(|out| out.segment)
+            .map_err(|e| format!("the re-run planned none ({e})")))
+    })
 }
 
 /// The first field in which two segments differ (bit for bit; the publish stamp is the re-run's own and is not

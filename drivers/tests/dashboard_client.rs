@@ -271,15 +271,18 @@ fn closing_server_is_disconnected() {
 fn endless_line_is_malformed_not_unbounded() {
     let l = TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = l.local_addr().unwrap();
+    // The server keeps the connection open until the client has its answer (a close could reset it first).
+    let (done, client_done) = std::sync::mpsc::channel::<()>();
     let _h = std::thread::spawn(move || {
         let (mut s, _) = l.accept().unwrap();
         let _ = s.write_all(b"Connected: Universal Robots Dashboard Server\n");
         let junk = vec![b'x'; 8192];
         let _ = s.write_all(&junk);
-        std::thread::sleep(Duration::from_millis(500));
+        let _ = client_done.recv();
     });
     let mut d = DashboardClient::connect(addr, T).unwrap();
     let e = d.robot_mode().unwrap_err();
+    drop(done);
     assert!(
         matches!(
             e,

@@ -39,17 +39,7 @@ fn y_up_to_z_up_maps_motive_axes_to_the_robot_axes() {
     assert_eq!(t.orientation_xyzw([f64::NAN, 0.0, 0.0, 1.0]), None);
 }
 
-/// Deterministic noise in [-1, 1].
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-    }
-}
+use test_support::rng::Lcg;
 
 #[test]
 fn calibration_recovers_a_known_transform_from_noisy_points() {
@@ -62,14 +52,18 @@ fn calibration_recovers_a_known_transform_from_noisy_points() {
     let noise = 0.001; // m, per coordinate
     let pairs: Vec<([f64; 3], [f64; 3])> = (0..12)
         .map(|_| {
-            let m = [rng.next() * 1.5, rng.next() * 1.0 + 1.0, rng.next() * 1.5];
+            let m = [
+                rng.symmetric() * 1.5,
+                rng.symmetric() * 1.0 + 1.0,
+                rng.symmetric() * 1.5,
+            ];
             let r = truth.point(m);
             (
                 m,
                 [
-                    r[0] + noise * rng.next(),
-                    r[1] + noise * rng.next(),
-                    r[2] + noise * rng.next(),
+                    r[0] + noise * rng.symmetric(),
+                    r[1] + noise * rng.symmetric(),
+                    r[2] + noise * rng.symmetric(),
                 ],
             )
         })
@@ -166,7 +160,7 @@ fn config_errors_name_the_key_and_the_allowed_values() {
             "health.stale_after_ms",
             "1 to 10000",
         ),
-        ("colour = 3\n", "toml", "unknown field"),
+        ("colour = 3\n", "colour", "unknown field"),
     ] {
         let text = if extra.starts_with('[') {
             format!("{base}{extra}")
@@ -174,19 +168,60 @@ fn config_errors_name_the_key_and_the_allowed_values() {
             format!("{extra}{base}")
         };
         let e = MocapConfig::parse("m.toml", &text).unwrap_err();
-        assert_eq!(e.key, key, "{e}");
+        assert_eq!(e.key.as_deref(), Some(key), "{e}");
+        assert_eq!(
+            e.file.as_deref(),
+            Some(std::path::Path::new("m.toml")),
+            "{e}"
+        );
+        assert!(e.allowed.is_some(), "{e:?}");
         assert!(e.to_string().starts_with("m.toml: "), "{e}");
-        assert!(e.why.contains(words), "{e}");
+        assert!(e.to_string().contains(words), "{e}");
     }
     let e = MocapConfig::parse("m.toml", "source = \"vrpn\"\n[vrpn]\ntarget = \"nohost\"\n")
         .unwrap_err();
-    assert_eq!(e.key, "vrpn.target");
+    assert_eq!(e.key.as_deref(), Some("vrpn.target"));
     let c = MocapConfig::parse(
         "m.toml",
         "[vrpn]\ntarget = \"Tracker0@tcp://127.0.0.1:3883\"\n",
     )
     .expect("vrpn");
     assert!(matches!(c.source, mocap::SourceConfig::Vrpn(_)));
+}
+
+#[test]
+fn config_errors_carry_file_key_found_and_allowed_as_fields() {
+    use drivers::mocap::ConfigErrorKind;
+    let base = "[natnet]\nserver = \"10.0.0.1\"\n";
+    // Out of range.
+    let e = MocapConfig::parse(
+        "m.toml",
+        &format!("{base}[health]\nstatus_period_ms = 20000\n"),
+    )
+    .unwrap_err();
+    assert_eq!(e.kind, ConfigErrorKind::Value);
+    assert_eq!(e.file.as_deref(), Some(std::path::Path::new("m.toml")));
+    assert_eq!(e.key.as_deref(), Some("health.status_period_ms"));
+    assert_eq!(e.found.as_deref(), Some("20000"));
+    assert_eq!(e.allowed.as_deref(), Some("1 to 10000 ms"));
+    // An unknown key, in an array of tables.
+    let e = MocapConfig::parse(
+        "m.toml",
+        &format!("{base}[[body]]\nname = \"a\"\nrole = \"goal\"\n[[body]]\nname = \"b\"\nrol = \"goal\"\n"),
+    )
+    .unwrap_err();
+    assert_eq!(e.kind, ConfigErrorKind::UnknownKey);
+    assert_eq!(e.key.as_deref(), Some("body[1].rol"));
+    assert!(e.allowed.as_deref().unwrap().contains("`role`"), "{e:?}");
+    assert_eq!(e.line, Some(8));
+    // A missing file.
+    let e = MocapConfig::load(std::path::Path::new("/nonexistent/mocap.toml")).unwrap_err();
+    assert_eq!(e.kind, ConfigErrorKind::Read);
+    assert!(
+        e.to_string()
+            .starts_with("/nonexistent/mocap.toml: cannot read"),
+        "{e}"
+    );
 }
 
 fn raw(id: i32, name: &str, x: f64, tracked: bool) -> RawBody<'_> {

@@ -4,62 +4,18 @@
 //!
 //! Its own test binary: the counting global allocator must not count other tests.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::io::Write;
 use std::net::{TcpListener, TcpStream};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use drivers::vrpn::client::{Client, ClientConfig, Target};
 use drivers::vrpn::{self, Header, PosQuat, names, sys};
-
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-static LIVE: AtomicI64 = AtomicI64::new(0);
-static PEAK: AtomicI64 = AtomicI64::new(0);
-
-fn counting() -> bool {
-    COUNTING.try_with(Cell::get).unwrap_or(false)
-}
-
-fn grow(n: i64) {
-    let now = LIVE.fetch_add(n, Ordering::Relaxed) + n;
-    PEAK.fetch_max(now, Ordering::Relaxed);
-}
-
-// SAFETY: forwards every call to the system allocator unchanged; only counts the bytes of the client's thread.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if counting() {
-            grow(layout.size() as i64);
-        }
-        // SAFETY: same contract as our caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if counting() {
-            LIVE.fetch_sub(layout.size() as i64, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as our caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if counting() {
-            grow(new_size as i64 - layout.size() as i64);
-        }
-        // SAFETY: same contract as our caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use test_support::alloc::{Counting, count_on_this_thread};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: Counting = Counting::new();
 
 const S_TRACKER: i32 = 3;
 const T_POS_QUAT: i32 = 7;
@@ -213,7 +169,7 @@ fn a_hostile_vrpn_server_is_dropped_and_reconnected_and_memory_stays_flat() {
     let mut good_since: Option<Instant> = None;
     let mut first_pose_after_good: Option<Duration> = None;
     let mut peak_after_first_round = 0;
-    COUNTING.with(|c| c.set(true));
+    count_on_this_thread(true);
     let mut poses_seen = 0u64;
     while t0.elapsed() < Duration::from_secs(60) {
         let got = client
@@ -222,7 +178,7 @@ fn a_hostile_vrpn_server_is_dropped_and_reconnected_and_memory_stays_flat() {
             .map(|u| u.updated.len());
         let n = conns.load(Ordering::Relaxed);
         if n == 4 && peak_after_first_round == 0 {
-            peak_after_first_round = PEAK.load(Ordering::Relaxed);
+            peak_after_first_round = GLOBAL.peak_bytes();
         }
         if n >= 7 {
             let since = *good_since.get_or_insert_with(Instant::now);
@@ -235,10 +191,10 @@ fn a_hostile_vrpn_server_is_dropped_and_reconnected_and_memory_stays_flat() {
             }
         }
     }
-    COUNTING.with(|c| c.set(false));
+    count_on_this_thread(false);
     stop.store(true, Ordering::Relaxed);
     let stats = client.stats();
-    let peak = PEAK.load(Ordering::Relaxed);
+    let peak = GLOBAL.peak_bytes();
     eprintln!(
         "hostile VRPN: {} connections, {} dropped over a limit, {} stream errors, {} sensors; client heap peak \
          {:.2} MB (after the first round {:.2} MB), first good pose {:?} after the good connection",

@@ -62,9 +62,16 @@ pub enum EpisodeError {
     /// The planner (its parameters, or the scene for it).
     #[error(transparent)]
     Planner(#[from] planner::PlannerError),
-    /// A config file or value.
+    /// A config file (servo, urcem-mocap): file, key, what was found, what is allowed.
+    #[error(transparent)]
+    ConfigFile(#[from] shm_types::ConfigError),
+    /// A value of the episode's own configuration ([`EpisodeConfig`], set in memory: no file), or a resource the
+    /// episode cannot set up.
     #[error("{0}")]
     Config(String),
+    /// The truth's official meshes cannot be loaded.
+    #[error(transparent)]
+    Truth(#[from] sim_backend::world::truth::TruthError),
     /// The control program did not start on the simulated controller.
     #[error("the control program did not start: {0}")]
     ControlProgram(String),
@@ -108,8 +115,7 @@ impl EpisodeConfig {
     pub fn demo(scene_path: &Path, seed: u64, config_dir: &Path) -> Result<Self, EpisodeError> {
         let scene = Scene::load(scene_path)?;
         let servo_file = config_dir.join("servo-sim.toml");
-        let servo =
-            ServoConfig::load(&servo_file).map_err(|e| EpisodeError::Config(e.to_string()))?;
+        let servo = ServoConfig::load(&servo_file)?;
         let mut planner = PlannerConfig::for_scene(scene_path);
         planner.seed = Some(seed);
         planner.advance_goals = NodeConfig::advances_goals(&scene);
@@ -128,8 +134,7 @@ impl EpisodeConfig {
         };
         let table = stack::mocap_config(&scene, "episode", std::net::Ipv4Addr::LOCALHOST, 1510);
         let text = toml::to_string(&table).map_err(|e| EpisodeError::Config(e.to_string()))?;
-        let mocap_ingest = drivers::mocap::MocapConfig::parse("<episode mocap config>", &text)
-            .map_err(|e| EpisodeError::Config(e.to_string()))?;
+        let mocap_ingest = drivers::mocap::MocapConfig::parse("<episode mocap config>", &text)?;
         Ok(Self {
             duration_s: Scenario::default_duration_s(&scene),
             scene,
@@ -168,6 +173,16 @@ struct Tally {
     goals: Vec<GoalEvent>,
     motion_started_s: Option<f64>,
     min_clearance: f64,
+    min_self_clearance: f64,
+    /// (part, body) at `min_clearance`.
+    min_clearance_at: Option<(String, String)>,
+    /// The two parts at `min_self_clearance`.
+    min_self_parts: Option<[String; 2]>,
+    min_pushable_clearance: f64,
+    planned_min_clearance: f64,
+    /// Controller cycles with a truth, and the first and last of them.
+    truth_frames: u64,
+    truth_steps: Option<[u64; 2]>,
     in_collision: bool,
     collisions: u32,
     protective_stops: u32,
@@ -269,7 +284,7 @@ impl Episode {
                 arm: cfg.arm.clone(),
                 ..ControllerConfig::default()
             },
-            Box::new(SceneModel::new(scene.clone())),
+            Box::new(SceneModel::new(scene.clone())?),
         );
         // The control program as urcem-servo renders and uploads it (the address is not used: nothing connects).
         let mut servo_cfg = cfg.servo.clone();
@@ -344,6 +359,9 @@ impl Episode {
             last_status: None,
             tally: Tally {
                 min_clearance: f64::INFINITY,
+                min_self_clearance: f64::INFINITY,
+                min_pushable_clearance: f64::INFINITY,
+                planned_min_clearance: f64::INFINITY,
                 ..Tally::default()
             },
             done: false,
@@ -466,12 +484,46 @@ impl Episode {
                 self.tally.stop_causes.push(format!("{t:.3} s: {cause}"));
             }
         }
-        let d = self
-            .latest
-            .clearance
-            .as_ref()
-            .map_or(f64::INFINITY, |c| c.distance);
-        self.tally.min_clearance = self.tally.min_clearance.min(d);
+        // The truth's mesh clearances (official hulls and tool shapes), obstacles and self apart; the controller's
+        // own contact decision (`clearance`, the smaller of the two) is the same truth.
+        let (obstacle, selfc) = self.latest.truth.as_ref().map_or((None, None), |t| {
+            (
+                t.report.obstacle.map(|n| n.distance),
+                t.report.self_contact.map(|n| n.distance),
+            )
+        });
+        let obstacle = obstacle.unwrap_or(f64::INFINITY);
+        let selfc = selfc.unwrap_or(f64::INFINITY);
+        if let Some(t) = self.latest.truth.as_ref() {
+            let step = self.latest.tick;
+            self.tally.truth_frames += 1;
+            self.tally.truth_steps = Some([self.tally.truth_steps.map_or(step, |s| s[0]), step]);
+            let name = |names: &[String], i: usize| names.get(i).cloned().unwrap_or_default();
+            if let Some(o) = t.report.obstacle
+                && o.distance < self.tally.min_clearance
+            {
+                self.tally.min_clearance_at =
+                    Some((name(&t.part_names, o.part), name(&t.body_names, o.other)));
+            }
+            if let Some(c) = t.report.self_contact
+                && c.distance < self.tally.min_self_clearance
+            {
+                self.tally.min_self_parts =
+                    Some([name(&t.part_names, c.part), name(&t.part_names, c.other)]);
+            }
+            if let Some(p) = t.report.pushable {
+                self.tally.min_pushable_clearance =
+                    self.tally.min_pushable_clearance.min(p.distance);
+            }
+        }
+        self.tally.min_clearance = self.tally.min_clearance.min(obstacle);
+        self.tally.min_self_clearance = self.tally.min_self_clearance.min(selfc);
+        let d = obstacle.min(selfc).min(
+            self.latest
+                .clearance
+                .as_ref()
+                .map_or(f64::INFINITY, |c| c.distance),
+        );
         if d < 0.0 && !self.tally.in_collision {
             self.tally.collisions += 1;
         }
@@ -582,6 +634,10 @@ impl Episode {
             self.tally.invalid_obstacles_max =
                 self.tally.invalid_obstacles_max.max(st.invalid_obstacles);
         }
+        if kind == SegmentKind::Plan {
+            self.tally.planned_min_clearance =
+                self.tally.planned_min_clearance.min(st.min_clearance_m);
+        }
         self.last_status = Some(*st);
     }
 
@@ -656,25 +712,7 @@ impl Episode {
         let t = &self.tally;
         let counted = self.rules.counted(&t.goals);
         let t0 = t.motion_started_s.unwrap_or(0.0);
-        let mut goals = Vec::with_capacity(self.rules.n_goals);
-        let mut prev = t0;
-        for k in 0..self.rules.n_goals {
-            match counted.iter().find(|g| g.index as usize == k) {
-                Some(g) => {
-                    goals.push(GoalResult {
-                        reached: true,
-                        time_s: Some(g.t - prev),
-                        at_s: Some(g.t - t0),
-                    });
-                    prev = g.t;
-                }
-                None => goals.push(GoalResult {
-                    reached: false,
-                    time_s: None,
-                    at_s: None,
-                }),
-            }
-        }
+        let goals = summary::goal_results(self.rules.n_goals, &counted, t0);
         let failure = self.failure.clone().or_else(|| {
             self.rules.failure(
                 goals.iter().all(|g| g.reached),
@@ -696,6 +734,15 @@ impl Episode {
             collisions: t.collisions,
             protective_stops: t.protective_stops,
             min_clearance_m: t.min_clearance,
+            min_self_clearance_m: t.min_self_clearance,
+            min_clearance_part: t.min_clearance_at.as_ref().map(|a| a.0.clone()),
+            min_clearance_body: t.min_clearance_at.as_ref().map(|a| a.1.clone()),
+            min_self_clearance_parts: t.min_self_parts.clone(),
+            min_pushable_clearance_m: t.min_pushable_clearance,
+            planned_min_clearance_m: t.planned_min_clearance,
+            truth_frames: t.truth_frames,
+            truth_steps_missed: 0,
+            truth_steps: t.truth_steps,
             planner_tick_p50_ms: finite_or_zero(tick.p50),
             planner_tick_p99_ms: finite_or_zero(tick.p99),
             planner_ticks: t.planner_ticks,

@@ -12,7 +12,8 @@ pub struct GoalEvent {
     pub t: f64,
 }
 
-/// The success rules of a scene (DESIGN §10).
+/// The success rules of a scene (the thesis' scenarios: goals or pads reached in turn, a goal held against a
+/// moving obstacle, one offline plan).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Scenario {
     /// Goals (or pads) a successful run reaches, in turn.

@@ -3,6 +3,8 @@
 
 use serde::Serialize;
 
+use crate::scenario::GoalEvent;
+
 /// One goal of the scenario (as in `urcem demo`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct GoalResult {
@@ -30,12 +32,34 @@ pub struct EpisodeSummary {
     pub failure: Option<String>,
     /// Goals (or pads) in turn.
     pub goals: Vec<GoalResult>,
-    /// Transitions into true clearance < 0 (the simulated world's closest pair).
+    /// Transitions into contact on the truth's meshes (obstacles or self, signed distance < 0).
     pub collisions: u32,
     /// Protective stops of the simulated controller.
     pub protective_stops: u32,
-    /// Minimum true clearance over the run (the simulated world's closest pair: robot–scene or robot–self), m.
+    /// Minimum mesh clearance over the run: the truth's (`sim_backend::world::truth`: UR's official collision
+    /// meshes as convex hulls plus the tool's shapes) smallest signed distance to any scene obstacle, m. This is
+    /// what the safety distance is judged on.
     pub min_clearance_m: f64,
+    /// Minimum self clearance over the run: the truth's smallest signed distance between the arm's own
+    /// non-adjacent parts, m (reported apart: base and upper arm hulls sit ~17 mm apart by construction).
+    pub min_self_clearance_m: f64,
+    /// The robot part (official mesh or tool shape) at `min_clearance_m` (None: no obstacles).
+    pub min_clearance_part: Option<String>,
+    /// The scene body at `min_clearance_m`.
+    pub min_clearance_body: Option<String>,
+    /// The two parts at `min_self_clearance_m`.
+    pub min_self_clearance_parts: Option<[String; 2]>,
+    /// Minimum mesh clearance to the pushables, m (infinite: none).
+    pub min_pushable_clearance_m: f64,
+    /// Lowest clearance along the planner's best plans (its capsules against the obstacles it believes in), m:
+    /// what was planned, never judged on.
+    pub planned_min_clearance_m: f64,
+    /// Controller cycles whose truth the summary covers (every cycle: an episode misses none).
+    pub truth_frames: u64,
+    /// Truth steps missed (always 0 in an episode: kept for the demo's keys).
+    pub truth_steps_missed: u64,
+    /// First and last controller step covered.
+    pub truth_steps: Option<[u64; 2]>,
     /// Planner tick p50 (wall clock, ms; compute time is not simulated).
     pub planner_tick_p50_ms: f64,
     /// Planner tick p99 (wall clock, ms).
@@ -110,18 +134,17 @@ impl EpisodeSummary {
             "urcem episode: {} (seed {}, {:.1} s simulated in {:.1} s, {:.1}x real time)",
             self.scenario, self.seed, self.duration_s, self.wall_s, self.realtime_factor
         );
-        let _ = writeln!(s, "  {:<6} {:>10} {:>10}", "goal", "time (s)", "at (s)");
-        for (k, g) in self.goals.iter().enumerate() {
-            match (g.time_s, g.at_s) {
-                (Some(t), Some(a)) => {
-                    let _ = writeln!(s, "  {:<6} {:>10.2} {:>10.2}", k + 1, t, a);
-                }
-                _ => {
-                    let _ = writeln!(s, "  {:<6} {:>10} {:>10}", k + 1, "not reached", "");
-                }
-            }
-        }
-        let _ = writeln!(s, "  min clearance          {:.4} m", self.min_clearance_m);
+        write_goal_rows(&mut s, &self.goals);
+        write_mesh_clearances(
+            &mut s,
+            "",
+            (
+                self.min_clearance_m,
+                &self.min_clearance_part,
+                &self.min_clearance_body,
+            ),
+            (self.min_self_clearance_m, &self.min_self_clearance_parts),
+        );
         let _ = writeln!(s, "  collisions             {}", self.collisions);
         let _ = writeln!(s, "  protective stops       {}", self.protective_stops);
         for c in &self.protective_stop_causes {
@@ -137,27 +160,152 @@ impl EpisodeSummary {
             "  max tracking error     {:.4} rad",
             self.max_tracking_err_rad
         );
-        if self.mocap_stops > 0 {
-            let mut bodies = self.mocap_lost_bodies.clone();
-            bodies.dedup();
-            let _ = writeln!(
-                s,
-                "  mocap lost             {} stop(s) ({}), at rest {} after the first",
-                self.mocap_stops,
-                bodies.join(", "),
-                self.rest_after_mocap_loss_s
-                    .map_or("n/a".into(), |v| format!("{v:.2} s"))
-            );
-        }
-        let _ = writeln!(
-            s,
-            "  result                 {}",
-            if self.success {
-                "SUCCESS".to_string()
-            } else {
-                format!("FAILED: {}", self.failure.as_deref().unwrap_or("?"))
-            }
+        write_mocap_lost(
+            &mut s,
+            &self.mocap_lost_bodies,
+            self.rest_after_mocap_loss_s,
         );
+        write_result(&mut s, self.success, self.failure.as_deref());
         s
+    }
+}
+
+/// The summary's goals (shared by the episode's and the demo's): per goal (or pad) `0..n_goals` of the scenario,
+/// reached when `counted` (the events as [`crate::Scenario::counted`] counts them, seconds on the run's clock)
+/// has it, with the seconds from the start of the motion `t0` (or the previous goal) and since `t0`.
+pub fn goal_results(n_goals: usize, counted: &[GoalEvent], t0: f64) -> Vec<GoalResult> {
+    let mut goals = Vec::with_capacity(n_goals);
+    let mut prev = t0;
+    for k in 0..n_goals {
+        match counted.iter().find(|g| g.index as usize == k) {
+            Some(g) => {
+                goals.push(GoalResult {
+                    reached: true,
+                    time_s: Some(g.t - prev),
+                    at_s: Some(g.t - t0),
+                });
+                prev = g.t;
+            }
+            None => goals.push(GoalResult {
+                reached: false,
+                time_s: None,
+                at_s: None,
+            }),
+        }
+    }
+    goals
+}
+
+/// The summary table's goal rows (a header, then one row per goal: time from the previous, time since the start
+/// of the motion, or "not reached"), shared by the episode's and the demo's tables.
+pub fn write_goal_rows(s: &mut String, goals: &[GoalResult]) {
+    use std::fmt::Write as _;
+    let _ = writeln!(s, "  {:<6} {:>10} {:>10}", "goal", "time (s)", "at (s)");
+    for (k, g) in goals.iter().enumerate() {
+        match (g.time_s, g.at_s) {
+            (Some(t), Some(a)) => {
+                let _ = writeln!(s, "  {:<6} {:>10.2} {:>10.2}", k + 1, t, a);
+            }
+            _ => {
+                let _ = writeln!(s, "  {:<6} {:>10} {:>10}", k + 1, "not reached", "");
+            }
+        }
+    }
+}
+
+/// The summary table's mocap-loss line (nothing without a stop): stops, the lost bodies, the time to rest.
+pub fn write_mocap_lost(s: &mut String, lost_bodies: &[String], rest_s: Option<f64>) {
+    use std::fmt::Write as _;
+    if lost_bodies.is_empty() {
+        return;
+    }
+    let mut bodies = lost_bodies.to_vec();
+    bodies.dedup();
+    let _ = writeln!(
+        s,
+        "  mocap lost             {} stop(s) ({}), at rest {} after the first",
+        lost_bodies.len(),
+        bodies.join(", "),
+        rest_s.map_or("n/a".into(), |v| format!("{v:.2} s"))
+    );
+}
+
+/// The summary table's last line: SUCCESS, or FAILED with why.
+pub fn write_result(s: &mut String, success: bool, failure: Option<&str>) {
+    use std::fmt::Write as _;
+    let _ = writeln!(
+        s,
+        "  result                 {}",
+        if success {
+            "SUCCESS".to_string()
+        } else {
+            format!("FAILED: {}", failure.unwrap_or("?"))
+        }
+    );
+}
+
+/// The summary table's two mesh-clearance lines (obstacles with the nearest part and body, self with the two
+/// parts), shared by the episode's and the demo's tables; `source` prefixes the provenance ("truth: " in the demo).
+pub fn write_mesh_clearances(
+    s: &mut String,
+    source: &str,
+    (clearance, part, body): (f64, &Option<String>, &Option<String>),
+    (self_clearance, self_parts): (f64, &Option<[String; 2]>),
+) {
+    use std::fmt::Write as _;
+    let at = match (part, body) {
+        (Some(p), Some(b)) => format!(", {p} to '{b}'"),
+        _ => String::new(),
+    };
+    let _ = writeln!(
+        s,
+        "  min mesh clearance     {clearance:.4} m ({source}official meshes vs obstacles{at})"
+    );
+    let pair = self_parts
+        .as_ref()
+        .map_or(String::new(), |[a, b]| format!(", {a} to {b}"));
+    let _ = writeln!(
+        s,
+        "  min self clearance     {self_clearance:.4} m ({source}official meshes{pair})"
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn goal_results_count_from_the_start_of_the_motion_and_the_previous_goal() {
+        let counted = [
+            GoalEvent { index: 0, t: 3.0 },
+            GoalEvent { index: 2, t: 7.5 },
+        ];
+        let g = goal_results(3, &counted, 1.0);
+        assert_eq!(
+            g,
+            vec![
+                GoalResult {
+                    reached: true,
+                    time_s: Some(2.0),
+                    at_s: Some(2.0)
+                },
+                GoalResult {
+                    reached: false,
+                    time_s: None,
+                    at_s: None
+                },
+                GoalResult {
+                    reached: true,
+                    time_s: Some(4.5),
+                    at_s: Some(6.5)
+                },
+            ]
+        );
+        let mut s = String::new();
+        write_goal_rows(&mut s, &g);
+        assert_eq!(
+            s,
+            "  goal     time (s)     at (s)\n  1            2.00       2.00\n  2      not reached           \n  3            4.50       6.50\n"
+        );
     }
 }

@@ -135,3 +135,39 @@ fn bad_configurations_are_refused_with_a_reason() {
     .to_string();
     assert!(e.contains("/nonexistent/scene.toml"), "{e}");
 }
+
+#[test]
+fn a_bad_servo_config_is_a_config_error_with_its_file_key_and_allowed_range() {
+    let dir = std::env::temp_dir().join(format!("urcem-episode-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let good = std::fs::read_to_string(repo().join("config/servo-sim.toml")).unwrap();
+    let scene = repo().join("config/scenes/collision_avoidance.toml");
+    let servo = dir.join("servo-sim.toml");
+    for (bad, kind, key, allowed) in [
+        (
+            good.replace("rate_hz = 125.0", "rate_hz = 5000.0"),
+            shm_types::ConfigErrorKind::Value,
+            "servo.rate_hz",
+            "1 to 1000 Hz",
+        ),
+        (
+            good.replace("rate_hz = 125.0", "rate_hzz = 125.0"),
+            shm_types::ConfigErrorKind::UnknownKey,
+            "servo.rate_hzz",
+            "`rate_hz`",
+        ),
+    ] {
+        assert_ne!(bad, good, "the test must change the file");
+        std::fs::write(&servo, bad).unwrap();
+        match EpisodeConfig::demo(&scene, 1, &dir) {
+            Err(episode::EpisodeError::ConfigFile(e)) => {
+                assert_eq!(e.kind, kind, "{e}");
+                assert_eq!(e.file.as_deref(), Some(servo.as_path()), "{e}");
+                assert_eq!(e.key.as_deref(), Some(key), "{e}");
+                assert!(e.allowed.as_deref().unwrap().contains(allowed), "{e:?}");
+            }
+            other => panic!("expected a config error, got {other:?}"),
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

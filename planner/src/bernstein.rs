@@ -1,4 +1,4 @@
-//! Order-10 Bernstein trajectories in joint position (DESIGN §5).
+//! Order-10 Bernstein trajectories in joint position (ARCHITECTURE.md, "Optimizers").
 //!
 //! Per joint, q(t) = Σ_{i=0..10} c_i B_{i,10}(t/T) over the horizon T (s). The first three coefficients are fixed by
 //! the start state (q0, q̇0, q̈0) and the last three are equal (end at rest), so the free parameters per joint are
@@ -688,9 +688,9 @@ mod tests {
         s
     }
 
-    /// The property of DESIGN §5: 10 000 random start states within the limits and random free coefficients;
-    /// checked at 1 ms resolution, zero violations of v_max, a_max and the position limits, and the boundary
-    /// conditions exact.
+    /// The limits property of the trajectories: 10 000 random start states within the limits and random free
+    /// coefficients; checked at 1 ms resolution, zero violations of v_max, a_max and the position limits, and the
+    /// boundary conditions exact.
     #[test]
     fn random_samples_never_violate_limits_and_match_boundary_conditions() {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);

@@ -1,5 +1,5 @@
-//! The thesis' cross-entropy method over Bernstein trajectories (DESIGN §5, thesis Algorithm 1, eqs. 1–3), on the
-//! shared sampling core of [`crate::optim`].
+//! The thesis' cross-entropy method over Bernstein trajectories (thesis Algorithm 1, eqs. 1–3; ARCHITECTURE.md,
+//! "Optimizers"), on the shared sampling core of [`crate::optim`].
 //!
 //! Per iteration: ξ_i = μ + L·z_i, L Lᵀ = Σ + noise·I, z_i ~ N(0, I); the constrained samples are rolled out; the
 //! elites E (the `elite` fraction with the lowest cost) get weights w_i = exp(−(C_i − C_min)/λ);
@@ -11,7 +11,7 @@
 use crate::bernstein::{NFREE, Window};
 use crate::optim::{
     ConfigError, Core, Distribution, GaussianFill, Iteration, PlanResult, Sampler, check,
-    check_common, check_mean, cholesky_rows, shift_free,
+    check_common, cholesky_rows, shift_free,
 };
 use nalgebra::SMatrix;
 
@@ -25,7 +25,7 @@ const _: () = assert!(MAX_CANDIDATES + 2 <= LANES);
 
 type Mat = SMatrix<f64, NFREE, NFREE>;
 
-/// CEM parameters (DESIGN §5).
+/// CEM parameters (thesis Algorithm 1: samples, elite fraction, elite weights, smoothing of μ and Σ).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CemConfig {
     /// Samples per iteration.
@@ -109,7 +109,7 @@ impl CemConfig {
 /// The CEM optimizer state and buffers.
 pub struct Cem<E: Evaluator> {
     cfg: CemConfig,
-    core: Core<E>,
+    pub(crate) core: Core<E>,
     mu: [f64; NFREE],
     sigma: Box<Mat>,
     chol: Box<[[f64; NFREE]; NFREE]>,
@@ -185,13 +185,6 @@ impl<E: Evaluator> Cem<E> {
             mean: self.mu,
             covariance,
         }
-    }
-
-    /// Sets the mean the next plan starts from (see [`crate::optim::Optimizer::set_mean`]).
-    pub fn set_mean(&mut self, mean: &[f64; NFREE]) -> Result<(), ConfigError> {
-        check_mean(mean)?;
-        self.core.pending_mean = Some(*mean);
-        Ok(())
     }
 
     /// Candidate trajectories for the following plans (see [`crate::optim::Optimizer::set_candidates`]); the

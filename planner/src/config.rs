@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
+pub use shm_types::{ConfigError, ConfigErrorKind};
 
 use crate::node::NodeConfig;
 use crate::prediction::Prediction;
@@ -43,10 +44,11 @@ pub struct PlannerConfig {
     /// them along it); false holds every obstacle at its last pose.
     #[serde(default = "default_true")]
     pub predict_obstacles: bool,
-    /// Time constant of the obstacle velocity filter, ms (1..=1000).
+    /// Time constant of the obstacle velocity estimate (the exponential weights of its line fit), ms (1..=1000).
     #[serde(default = "default_velocity_tau_ms")]
     pub obstacle_velocity_tau_ms: f64,
-    /// Obstacle speeds below this are noise and treated as standing still, m/s (0..=1).
+    /// Obstacle speeds up to this are noise and treated as standing still; up to twice it they are scaled down
+    /// (softly, from zero), m/s (0..=1).
     #[serde(default = "default_speed_deadband")]
     pub obstacle_speed_deadband: f64,
     /// Apparent obstacle speeds above this are tracking jumps, not motion: the estimate restarts, m/s (0.1..=10).
@@ -92,11 +94,9 @@ fn default_segment_points() -> usize {
 
 impl PlannerConfig {
     /// Reads and validates `path`; errors name the file, the key and the allowed range.
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| anyhow::anyhow!("{}: cannot read planner config: {e}", path.display()))?;
-        let mut cfg: PlannerConfig =
-            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = shm_types::config_error::read(path)?;
+        let mut cfg: PlannerConfig = shm_types::config_error::parse_toml(Some(path), &text)?;
         let dir = path.parent().unwrap_or(Path::new("."));
         if cfg.scene.is_relative() {
             cfg.scene = dir.join(&cfg.scene);
@@ -106,31 +106,34 @@ impl PlannerConfig {
         {
             *d = dir.join(&*d);
         }
-        cfg.validate()
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        cfg.validate().map_err(|e| e.in_file(path))?;
         Ok(cfg)
     }
 
-    /// Range checks of every key.
-    pub fn validate(&self) -> Result<(), String> {
-        shm_types::ipc::Domain::new(&self.domain).map_err(|e| format!("key `domain`: {e}"))?;
+    /// Range checks of every key (the error names no file: [`PlannerConfig::load`] adds it).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        shm_types::ipc::Domain::new(&self.domain).map_err(|e| {
+            ConfigError::value(
+                "domain",
+                format!("{:?} ({e})", self.domain),
+                shm_types::ipc::Domain::ALLOWED,
+            )
+        })?;
         let range = |key: &str, v: f64, lo: f64, hi: f64| {
             if v.is_finite() && (lo..=hi).contains(&v) {
                 Ok(())
             } else {
-                Err(format!("key `{key}` = {v} is out of range ({lo}..={hi})"))
+                Err(ConfigError::value(key, v, format!("{lo}..={hi}")))
             }
         };
         if !(1..=64).contains(&self.threads) {
-            return Err(format!(
-                "key `threads` = {} is out of range (1..=64)",
-                self.threads
-            ));
+            return Err(ConfigError::value("threads", self.threads, "1..=64"));
         }
         if !(2..=shm_types::MAX_SEGMENT_STEPS).contains(&self.segment_points) {
-            return Err(format!(
-                "key `segment_points` = {} is out of range (2..=64)",
-                self.segment_points
+            return Err(ConfigError::value(
+                "segment_points",
+                self.segment_points,
+                format!("2..={}", shm_types::MAX_SEGMENT_STEPS),
             ));
         }
         range("lead_ms", self.lead_ms, 0.0, 100.0)?;
@@ -196,5 +199,44 @@ impl PlannerConfig {
                 ..Default::default()
             },
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(name: &str, text: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("urcem-planner-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn errors_carry_file_key_found_and_allowed_as_fields() {
+        let p = write("range.toml", "scene = \"s.toml\"\nlead_ms = 500.0\n");
+        let e = PlannerConfig::load(&p).unwrap_err();
+        assert_eq!(e.kind, ConfigErrorKind::Value);
+        assert_eq!(e.file.as_deref(), Some(p.as_path()));
+        assert_eq!(e.key.as_deref(), Some("lead_ms"));
+        assert_eq!(e.found.as_deref(), Some("500"));
+        assert_eq!(e.allowed.as_deref(), Some("0..=100"));
+        assert!(
+            e.to_string().contains("range.toml") && e.to_string().contains("0..=100"),
+            "{e}"
+        );
+
+        let p = write("unknown.toml", "scene = \"s.toml\"\nthreds = 4\n");
+        let e = PlannerConfig::load(&p).unwrap_err();
+        assert_eq!(e.kind, ConfigErrorKind::UnknownKey);
+        assert_eq!(e.file.as_deref(), Some(p.as_path()));
+        assert_eq!(e.key.as_deref(), Some("threds"));
+        assert!(e.allowed.as_deref().unwrap().contains("`threads`"), "{e:?}");
+        assert_eq!((e.line, e.column), (Some(2), Some(1)));
+
+        let e = PlannerConfig::load(Path::new("/nonexistent/planner.toml")).unwrap_err();
+        assert_eq!(e.kind, ConfigErrorKind::Read);
     }
 }

@@ -1,4 +1,5 @@
-//! Cost terms (DESIGN §5) over the world model's rollouts, composed per task.
+//! Cost terms (goal position and orientation, the collision barrier, the push task's terms from the thesis' eqs.
+//! 9–11) over the world model's rollouts, composed per task.
 //!
 //! A [`CostModel`] is a list of weighted [`Term`]s chosen from the scene's task; [`WorldEvaluator`] rolls a block
 //! out in the world model and sums the terms per sample. The optimizer only sees the total (and the terms of the

@@ -29,7 +29,7 @@
 use crate::bernstein::{DOF, FREE_PER_JOINT, NFREE, Window};
 use crate::optim::{
     ConfigError, Core, Distribution, Evaluator, Fill, IcemParams, Iteration, LANES, PlanResult,
-    Sampler, check, check_common, check_mean, shift_free,
+    Sampler, check, check_common, shift_free, standard_normal,
 };
 use nalgebra::SMatrix;
 use rand::rngs::Xoshiro256PlusPlus;
@@ -60,11 +60,7 @@ impl IcemConfig {
             self.elite,
             "(0, 1]",
         )?;
-        self.params.check().map_err(|e| ConfigError::OutOfRange {
-            name: e.key,
-            value: e.value,
-            allowed: e.allowed,
-        })
+        self.params.check()
     }
 
     /// Elite count K.
@@ -121,12 +117,7 @@ struct ColoredFill<'a> {
 impl Fill for ColoredFill<'_> {
     #[inline(always)]
     fn fill(&self, rng: &mut Xoshiro256PlusPlus, x: &mut [[f64; LANES]; NFREE]) {
-        use rand_distr::{Distribution, StandardNormal};
-        for k in 0..NFREE {
-            for l in 0..LANES {
-                x[k][l] = StandardNormal.sample(rng);
-            }
-        }
+        standard_normal(rng, x);
         for j in 0..DOF {
             let o = j * FREE_PER_JOINT;
             // y_r = Σ_{c ≤ r} L_rc z_c in place, rows from the last up (row r needs z_0..z_r only).
@@ -151,7 +142,7 @@ impl Fill for ColoredFill<'_> {
 /// The iCEM optimizer state and buffers.
 pub struct Icem<E: Evaluator> {
     cfg: IcemConfig,
-    core: Core<E>,
+    pub(crate) core: Core<E>,
     mu: [f64; NFREE],
     std: [f64; NFREE],
     corr: [[f64; FREE_PER_JOINT]; FREE_PER_JOINT],
@@ -249,13 +240,6 @@ impl<E: Evaluator> Icem<E> {
             mean: self.mu,
             covariance,
         }
-    }
-
-    /// Sets the mean the next plan starts from (see [`crate::optim::Optimizer::set_mean`]).
-    pub fn set_mean(&mut self, mean: &[f64; NFREE]) -> Result<(), ConfigError> {
-        check_mean(mean)?;
-        self.core.pending_mean = Some(*mean);
-        Ok(())
     }
 
     /// Candidate trajectories for the following plans (see [`crate::optim::Optimizer::set_candidates`]); ⌊ξK⌋ + 1

@@ -1,6 +1,7 @@
-//! The CEM planner (DESIGN §5): Bernstein-polynomial joint trajectories, the cross-entropy method over the world
-//! model of `sim_backend`, composable cost terms, warm-started MPC ticks; iCEM and MPPI behind the same interface
-//! ([`optim::Optimizer`]) for comparisons; [`node::PlannerNode`], the planner process's whole tick as a pure step.
+//! The CEM planner (ARCHITECTURE.md, "The planner process" and "Optimizers"): Bernstein-polynomial joint trajectories,
+//! the cross-entropy method over the world model of `sim_backend`, composable cost terms, warm-started MPC ticks; iCEM
+//! and MPPI behind the same interface ([`optim::Optimizer`]) for comparisons; [`node::PlannerNode`], the planner
+//! process's whole tick as a pure step.
 // Index loops mirror the equations (c_i, B_{i,n}, Σ_ij); iterator chains would hide them.
 #![allow(clippy::needless_range_loop)]
 #![forbid(unsafe_code)]
@@ -18,4 +19,4 @@ pub mod prediction;
 
 pub use crate::node::{NoSegment, NodeConfig, NodeTick, PlannerNode, SegmentKind};
 pub use crate::optim::{Method, Sampler};
-pub use crate::planner::{Overrides, Plan, PlanState, Planner, PlannerError};
+pub use crate::planner::{Intrusion, Overrides, Plan, PlanState, Planner, PlannerError};

@@ -22,7 +22,7 @@
 use crate::bernstein::{NFREE, Window};
 use crate::optim::{
     ConfigError, Core, CovarianceUpdate, Distribution, Evaluator, GaussianFill, Iteration,
-    MppiParams, PlanResult, Sampler, check_common, check_mean, cholesky_rows, shift_free,
+    MppiParams, PlanResult, Sampler, check_common, cholesky_rows, shift_free,
 };
 use nalgebra::SMatrix;
 
@@ -46,18 +46,14 @@ pub struct MppiConfig {
 impl MppiConfig {
     fn validate(&self, steps: usize) -> Result<(), ConfigError> {
         check_common(self.batch, steps, self.iterations, self.sigma_init)?;
-        self.params.check().map_err(|e| ConfigError::OutOfRange {
-            name: e.key,
-            value: e.value,
-            allowed: e.allowed,
-        })
+        self.params.check()
     }
 }
 
 /// The MPPI optimizer state and buffers.
 pub struct Mppi<E: Evaluator> {
     cfg: MppiConfig,
-    core: Core<E>,
+    pub(crate) core: Core<E>,
     mu: [f64; NFREE],
     sigma: Box<Mat>,
     chol: Box<[[f64; NFREE]; NFREE]>,
@@ -120,13 +116,6 @@ impl<E: Evaluator> Mppi<E> {
             mean: self.mu,
             covariance: std::array::from_fn(|r| std::array::from_fn(|c| self.sigma[(r, c)])),
         }
-    }
-
-    /// Sets the mean the next plan starts from (see [`crate::optim::Optimizer::set_mean`]).
-    pub fn set_mean(&mut self, mean: &[f64; NFREE]) -> Result<(), ConfigError> {
-        check_mean(mean)?;
-        self.core.pending_mean = Some(*mean);
-        Ok(())
     }
 
     /// Candidate trajectories for the following plans (see [`crate::optim::Optimizer::set_candidates`]); two

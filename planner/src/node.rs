@@ -17,7 +17,7 @@
 //! 3. a task command stamped at or before the state replaces the goal sequence;
 //! 4. the goal sequencer checks the measured TCP pose against the current goal (reached at the goal's tolerances);
 //! 5. the plan starts from the state the arm will have when the segment takes effect, `stamp + lead_ns`, on the
-//!    last segment (continuous commands, DESIGN §4);
+//!    last segment (continuous commands: ARCHITECTURE.md, "The planner process");
 //! 6. with any tracked obstacle lost the arm is brought to rest and held: the segment is the braking trajectory from
 //!    that state (within the limits, ending at rest; at rest it holds the position), not a plan, until fresh data of
 //!    every lost body returns. Otherwise one warm-started CEM tick plans around the obstacles' predicted motion.
@@ -442,11 +442,17 @@ impl PlannerNode {
             qd: state.qd,
             qdd: state.qdd,
         };
+        // As short as the limits allow: a Bernstein brake reaches rest only at the end of its window, so a window
+        // of the planning horizon (0.8 s in moving_obstacle) would stop an arm moving at 0.1 rad/s as late as one
+        // moving at v_max. Window::new stretches one step (dt) until every joint can stop inside it; the full
+        // horizon is the fallback.
         let horizon = self.planner.dt() * self.planner.steps() as f64;
-        let window = Window::new(&start, self.planner.limits(), horizon).map_err(|e| {
-            self.last = None;
-            NoSegment::Planner(PlannerError::Start(e))
-        })?;
+        let window = Window::new(&start, self.planner.limits(), self.planner.dt())
+            .or_else(|_| Window::new(&start, self.planner.limits(), horizon))
+            .map_err(|e| {
+                self.last = None;
+                NoSegment::Planner(PlannerError::Start(e))
+            })?;
         let free = window.braking();
         let mut coefficients = [[0.0; NC]; DOF];
         for (j, cj) in coefficients.iter_mut().enumerate() {
@@ -568,9 +574,9 @@ fn finite_or(v: f64, cap: f64) -> f64 {
     }
 }
 
-/// The state the arm will have when the new segment takes effect (DESIGN §4): while the servo follows our last
-/// segment, the velocity and acceleration that segment commands then, and the measured position advanced along
-/// it; otherwise the servo's own command extrapolated over the lead time.
+/// The state the arm will have when the new segment takes effect (`stamp + lead`, ARCHITECTURE.md "The planner
+/// process"): while the servo follows our last segment, the velocity and acceleration that segment commands then, and
+/// the measured position advanced along it; otherwise the servo's own command extrapolated over the lead time.
 fn state_at_effect(
     js: &JointState,
     last: Option<&LastPlan>,
@@ -606,10 +612,11 @@ fn state_at_effect(
     s
 }
 
-/// The segment of DESIGN §4 for a Bernstein polynomial `c` (per joint, over `horizon` s) starting at `t0_ns`: its
-/// positions, velocities and accelerations on `points` grid points (clamped to 2..=64) over the horizon, the last
-/// one at rest, `dt_ns` the grid step rounded to the nanosecond. The one home of turning a plan into a segment; the
-/// caller sets the header and `planned_from*`, `cost`, `mocap_seq`.
+/// The `VelocitySegment` (the servo's plan: positions, velocities, accelerations on a time grid) for a Bernstein
+/// polynomial `c` (per joint, over `horizon` s) starting at `t0_ns`: its positions, velocities and accelerations on
+/// `points` grid points (clamped to 2..=64) over the horizon, the last one at rest, `dt_ns` the grid step rounded to
+/// the nanosecond. The one home of turning a plan into a segment; the caller sets the header and `planned_from*`,
+/// `cost`, `mocap_seq`.
 pub fn segment_from_coefficients(
     c: &[[f64; NC]; DOF],
     horizon: f64,

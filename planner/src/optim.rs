@@ -1,4 +1,4 @@
-//! What every sampling optimizer shares, and the one interface over them (DESIGN §5; ARCHITECTURE "Optimizers").
+//! What every sampling optimizer shares, and the one interface over them (ARCHITECTURE.md, "Optimizers").
 //!
 //! The three optimizers ([`crate::cem::Cem`], [`crate::icem::Icem`], [`crate::mppi::Mppi`]) differ only in how
 //! they draw their samples and how they update their distribution from the costs. Everything else is here, in
@@ -158,21 +158,9 @@ pub struct Distribution {
     pub covariance: [[f64; NFREE]; NFREE],
 }
 
-/// Why a configuration cannot be used.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
-pub enum ConfigError {
-    /// A parameter is out of its range.
-    #[error("{name} = {value} is out of range: {allowed}")]
-    OutOfRange {
-        /// Parameter name.
-        name: &'static str,
-        /// Its value.
-        value: f64,
-        /// What is allowed.
-        allowed: &'static str,
-    },
-}
+/// Why a configuration cannot be used: the one config error of every loader (here with a key and no file: the
+/// parameters come from a scene or a caller).
+pub use shm_types::{ConfigError, ConfigErrorKind};
 
 /// `Ok` if `ok`, else the [`ConfigError`] naming the parameter.
 pub(crate) fn check(
@@ -184,11 +172,7 @@ pub(crate) fn check(
     if ok {
         Ok(())
     } else {
-        Err(ConfigError::OutOfRange {
-            name,
-            value,
-            allowed,
-        })
+        Err(ConfigError::value(name, value, allowed))
     }
 }
 
@@ -434,7 +418,7 @@ impl<E: Evaluator> Optimizer<E> {
     /// Sets the mean the next plan starts from (free parameters on that plan's window) instead of the shifted
     /// previous mean or the braking trajectory; the covariance is warm-started or reset as usual. Used once.
     pub fn set_mean(&mut self, mean: &[f64; NFREE]) -> Result<(), ConfigError> {
-        each!(self, o => o.set_mean(mean))
+        each!(self, o => o.core.set_mean(mean))
     }
 
     /// The evaluator (e.g. to update the world between plans).
@@ -604,6 +588,13 @@ impl<E: Evaluator> Core<E> {
         n
     }
 
+    /// See [`Optimizer::set_mean`]: checked, then taken by the next plan.
+    pub fn set_mean(&mut self, mean: &[f64; NFREE]) -> Result<(), ConfigError> {
+        check_mean(mean)?;
+        self.pending_mean = Some(*mean);
+        Ok(())
+    }
+
     /// Candidates in use.
     pub fn n_candidates(&self) -> usize {
         self.n_candidates
@@ -623,13 +614,8 @@ impl<E: Evaluator> Core<E> {
         window: &Window,
         elapsed: Option<f64>,
     ) -> Option<(Window, [[f64; NC]; NC])> {
-        match (self.window, elapsed) {
-            (Some(p), Some(e)) if e >= 0.0 && e < p.horizon => Some((
-                p,
-                time_shift_matrix_affine(e / p.horizon, window.horizon / p.horizon),
-            )),
-            _ => None,
-        }
+        let p = self.window?;
+        Some((p, shift_matrix(&p, window, elapsed)?))
     }
 
     /// Recomputes the grid basis when the horizon changes (never on the steady MPC path, where T is fixed).
@@ -769,6 +755,22 @@ impl<E: Evaluator> Core<E> {
     }
 }
 
+/// The matrix re-expressing polynomials of window `prev` on `window`, `elapsed` s later, if `elapsed` lies within
+/// [0, T) of `prev` (else nothing carries over: no previous plan covers the new window's start).
+pub(crate) fn shift_matrix(
+    prev: &Window,
+    window: &Window,
+    elapsed: Option<f64>,
+) -> Option<[[f64; NC]; NC]> {
+    match elapsed {
+        Some(e) if e >= 0.0 && e < prev.horizon => Some(time_shift_matrix_affine(
+            e / prev.horizon,
+            window.horizon / prev.horizon,
+        )),
+        _ => None,
+    }
+}
+
 /// Re-expresses free parameters of window `prev` on the next window through the time-shift matrix `m`: c_3..c_7
 /// from the shifted polynomial, the end position kept (the start coefficients are the new window's).
 pub(crate) fn shift_free(prev: &Window, m: &[[f64; NC]; NC], free: &mut [f64; NFREE]) {
@@ -786,11 +788,7 @@ pub(crate) fn shift_free(prev: &Window, m: &[[f64; NC]; NC], free: &mut [f64; NF
 /// Checks a mean given from outside.
 pub(crate) fn check_mean(mean: &[f64; NFREE]) -> Result<(), ConfigError> {
     match mean.iter().find(|x| !x.is_finite()) {
-        Some(&x) => Err(ConfigError::OutOfRange {
-            name: "mean",
-            value: x,
-            allowed: "finite",
-        }),
+        Some(&x) => Err(ConfigError::value("mean", x, "finite")),
         None => Ok(()),
     }
 }
@@ -866,6 +864,18 @@ fn run_block<E: Evaluator, F: Fill>(
     ev.evaluate(&mut blk.eval, valid, &mut blk.costs);
 }
 
+/// Fills `x` with standard-normal draws z, coefficient by coefficient, lanes innermost: the one draw order every
+/// sampler uses (plans are reproducible from the seed).
+#[inline(always)]
+pub(crate) fn standard_normal(rng: &mut Xoshiro256PlusPlus, x: &mut [[f64; LANES]; NFREE]) {
+    use rand_distr::{Distribution, StandardNormal};
+    for row in x.iter_mut() {
+        for v in row.iter_mut() {
+            *v = StandardNormal.sample(rng);
+        }
+    }
+}
+
 /// Samples ξ = μ + L·z with L the lower Cholesky factor of the sampling covariance (CEM, MPPI).
 pub(crate) struct GaussianFill<'a> {
     pub mu: &'a [f64; NFREE],
@@ -875,12 +885,7 @@ pub(crate) struct GaussianFill<'a> {
 impl Fill for GaussianFill<'_> {
     #[inline(always)]
     fn fill(&self, rng: &mut Xoshiro256PlusPlus, x: &mut [[f64; LANES]; NFREE]) {
-        use rand_distr::{Distribution, StandardNormal};
-        for k in 0..NFREE {
-            for l in 0..LANES {
-                x[k][l] = StandardNormal.sample(rng);
-            }
-        }
+        standard_normal(rng, x);
         // ξ = μ + L z in place, lanes innermost (vectorises); row r needs z_0..z_r only, so rows go from the last up.
         for r in (0..NFREE).rev() {
             let mut acc = [self.mu[r]; LANES];

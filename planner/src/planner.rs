@@ -7,14 +7,15 @@
 //! [`Planner::world_mut`], [`Planner::set_goal`] and [`Planner::set_pad`] between ticks.
 
 use crate::bernstein::{
-    self, DOF, FREE_PER_JOINT, Limits, NC, NFREE, StartError, StartState, Window,
+    self, DOF, FREE_PER_JOINT, GridBasis, Limits, NC, NFREE, StartError, StartState, Window,
 };
 use crate::cem::{CemConfigError, Evaluator, MAX_CANDIDATES, MAX_TERMS};
 use crate::cost::{CostError, CostModel, WorldEvaluator};
 use crate::optim::{
-    ConfigError, Distribution, Iteration, Method, Optimizer, OptimizerConfig, Sampler,
+    ConfigError, Distribution, Iteration, Method, Optimizer, OptimizerConfig, Sampler, shift_free,
+    shift_matrix,
 };
-use sim_backend::world::{PairKind, QBlock, RolloutBlock, Scene, WorldModel};
+use sim_backend::world::{PairKind, QBlock, RolloutBlock, Scene, TaskKind, WorldModel};
 
 /// The state a plan starts from.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -52,8 +53,12 @@ pub struct Plan {
     /// Best cost of each optimizer iteration of this tick.
     pub cost_per_iteration: Vec<f64>,
     /// Escape candidates in this tick's samples: the braking trajectory and moves along the clearance gradient, added
-    /// when the start is inside an obstacle's safety distance (0 otherwise).
+    /// when the start is inside an obstacle's safety distance or the previous plan now runs into one (see
+    /// [`Plan::intrusion`]; 0 otherwise).
     pub candidates: usize,
+    /// Why escape candidates were added (with `[planner] escape` on): what of this tick's start and the previous
+    /// plan came inside an obstacle's safety distance in the world model.
+    pub intrusion: Intrusion,
     /// The best trajectory is escape candidate `i` (the braking trajectory is 0), or not a candidate (`None`).
     pub best_candidate: Option<usize>,
     /// The best trajectory was carried over from the previous plan (see [`crate::optim::PlanResult::best_kept`]).
@@ -62,6 +67,25 @@ pub struct Plan {
     pub accel_adjusted: bool,
     /// Tick counter (0 for the first plan).
     pub tick: u64,
+}
+
+/// What came inside an obstacle's safety distance (`collision.padding`) at the start of a tick, as the world model
+/// sees it (a moving obstacle swept along its predicted motion, an invalid one inflated): what the tick's escape
+/// candidates ([`Plan::candidates`]) respond to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Intrusion {
+    /// Nothing: the start state and the previous plan keep out of every padding (or escape candidates are off).
+    #[default]
+    None,
+    /// The start state is inside a padding (as the first grid point sees the obstacles).
+    Start,
+    /// The start state is clear, but the previous plan, shifted to this tick's window (the trajectory the arm
+    /// follows now), comes inside a padding first at grid point `step` (≥ 1: t = step·dt, [`Plan::q`]`[step]`):
+    /// an obstacle has entered the plan further ahead.
+    Ahead {
+        /// The first grid point inside a padding.
+        step: usize,
+    },
 }
 
 /// Overrides of the scene's planner parameters (`None` keeps the scene's value).
@@ -79,7 +103,8 @@ pub struct Overrides {
     pub seed: Option<u64>,
     /// Initial variance of the free coefficients (rad²).
     pub sigma_init: Option<f64>,
-    /// Escape candidates inside a safety distance (the scene's `[planner] escape`).
+    /// Escape candidates when the start or the previous plan is inside a safety distance (the scene's
+    /// `[planner] escape`).
     pub escape: Option<bool>,
     /// Keep the best trajectory among the samples ([`crate::cem::CemConfig::keep_best`]).
     pub keep_best: Option<bool>,
@@ -120,16 +145,67 @@ const ESCAPE_PROBE: f64 = 1e-3;
 /// How far the escape candidates aim along the clearance gradient, for the joint that moves most (rad). The
 /// candidates are constrained like every sample, so the larger ones are the hardest escape the limits allow.
 const ESCAPE_REACH: [f64; 4] = [0.02, 0.05, 0.12, 0.3];
+/// How far the escape candidates of an intrusion further ahead deviate from the previous plan along the clearance
+/// gradient, for the joint that moves most (rad): from a nudge that clears a shallow intrusion at the end of the
+/// horizon at little cost to the task, to the hardest deviation the limits allow.
+const AHEAD_REACH: [f64; 6] = [0.005, 0.01, 0.02, 0.05, 0.12, 0.3];
 // The braking trajectory and the escapes fit; the probe's lanes hold the start and ± a step per joint.
 const _: () = assert!(ESCAPE_REACH.len() < MAX_CANDIDATES);
+const _: () = assert!(AHEAD_REACH.len() < MAX_CANDIDATES);
 const _: () = assert!(2 * DOF < sim_backend::world::LANES);
 
-/// Buffers of the escape candidates: a one-step rollout of the start state and its joint perturbations.
+/// Buffers of the escape candidates: a one-step rollout of the start state and its joint perturbations, and a
+/// rollout of the previous plan on this tick's grid with its joint perturbations at every grid point.
 #[derive(Debug, Clone)]
 struct EscapeProbe {
-    q: QBlock,
-    out: RolloutBlock,
+    start_q: QBlock,
+    start_out: RolloutBlock,
+    ahead_q: QBlock,
+    ahead_out: RolloutBlock,
+    /// Position basis rows of the grid points t_k = k·T/steps, k = 1..=steps (independent of T).
+    grid_pos: Vec<[f64; NC]>,
+    /// The previous plan: its window and best free parameters (None before the first plan and after a reset).
+    prev: Option<(Window, [f64; NFREE])>,
     candidates: [[f64; NFREE]; MAX_CANDIDATES],
+}
+
+/// Writes `q` into grid point `row` of `block`: lane 0 as it is, lanes 1 + j and 1 + DOF + j with joint j moved by
+/// ±[`ESCAPE_PROBE`], the rest as lane 0.
+fn write_probe(block: &mut QBlock, row: usize, q: &[f64; DOF]) {
+    for (j, &qj) in q.iter().enumerate() {
+        for (l, v) in block.q_mut(row, j).iter_mut().enumerate() {
+            let mut x = qj;
+            if l == 1 + j {
+                x += ESCAPE_PROBE;
+            } else if l == 1 + DOF + j {
+                x -= ESCAPE_PROBE;
+            }
+            *v = x as f32;
+        }
+    }
+}
+
+/// If lane 0 of grid point `row` of a probe rollout ([`write_probe`]) is inside an obstacle's padding: the
+/// direction that leaves, g = Σ over the intruded robot–obstacle pairs of depth·∇_q d (central differences).
+fn clearance_gradient(world: &WorldModel, out: &RolloutBlock, row: usize) -> Option<[f64; DOF]> {
+    let mut g = [0.0f64; DOF];
+    let mut inside = false;
+    for (p, info) in world.pairs().iter().enumerate() {
+        if info.excluded || !matches!(info.kind, PairKind::RobotObstacle { .. }) {
+            continue;
+        }
+        let d = out.dist(row, p);
+        let depth = -(d[0] as f64);
+        if depth <= 0.0 {
+            continue;
+        }
+        inside = true;
+        for (j, gj) in g.iter_mut().enumerate() {
+            let diff = d[1 + j] as f64 - d[1 + DOF + j] as f64;
+            *gj += depth * diff / (2.0 * ESCAPE_PROBE);
+        }
+    }
+    inside.then_some(g)
 }
 
 /// The planner of one scene.
@@ -144,6 +220,39 @@ pub struct Planner {
     last_t_ns: Option<u64>,
     plan: Plan,
     escape: Option<Box<EscapeProbe>>,
+    /// Scratch for [`WorldModel::hold_self_pairs`] at each tick's start state.
+    self_probe: Box<(QBlock, RolloutBlock)>,
+    /// Offline task: the scene's start joints (the inverse kinematics' seed) and the goal's joint positions nearest
+    /// them, the end of a cold start's initial mean (see [`Planner::offline_mean`]).
+    offline: Option<OfflineGoal>,
+}
+
+/// The joint-space goal of an offline plan.
+#[derive(Debug, Clone, Copy)]
+struct OfflineGoal {
+    seed: [f64; DOF],
+    q: Option<[f64; DOF]>,
+}
+
+/// The goal pose's joint positions nearest `seed` (rad), within the joint limits; `None` when the inverse
+/// kinematics does not converge or the solution is outside the limits.
+fn goal_joints(
+    world: &WorldModel,
+    limits: &Limits,
+    seed: &[f64; DOF],
+    position: glam::DVec3,
+    orientation: glam::DQuat,
+) -> Option<[f64; DOF]> {
+    let robot = world.robot();
+    let fk = |q: &[f64; DOF]| {
+        let k = robot.fk(q);
+        (k.tcp_position, k.tcp_orientation)
+    };
+    let q =
+        sim_backend::world::ik::inverse_kinematics(&fk, (position, orientation.normalize()), seed)?;
+    (0..DOF)
+        .all(|j| (limits.q_min[j]..=limits.q_max[j]).contains(&q[j]))
+        .then_some(q)
 }
 
 impl Planner {
@@ -211,10 +320,25 @@ impl Planner {
         let model = CostModel::from_scene(scene, &world)?;
         let escape = ov.escape.unwrap_or(p.escape).then(|| {
             Box::new(EscapeProbe {
-                q: QBlock::new(1, DOF),
-                out: RolloutBlock::new(&world, 1),
+                start_q: QBlock::new(1, DOF),
+                start_out: RolloutBlock::new(&world, 1),
+                ahead_q: QBlock::new(steps, DOF),
+                ahead_out: RolloutBlock::new(&world, steps),
+                grid_pos: GridBasis::new(steps, 1.0).pos,
+                prev: None,
                 candidates: [[0.0; NFREE]; MAX_CANDIDATES],
             })
+        });
+        let self_probe = Box::new((QBlock::new(1, DOF), RolloutBlock::new(&world, 1)));
+        let offline = (scene.task.kind == TaskKind::Offline).then(|| {
+            let mut seed = [0.0; DOF];
+            seed.copy_from_slice(&scene.start_q);
+            let q = scene
+                .task
+                .goals
+                .first()
+                .and_then(|g| goal_joints(&world, &limits, &seed, g.position, g.orientation));
+            OfflineGoal { seed, q }
         });
         let opt = Optimizer::new(&cfg, steps, WorldEvaluator { world, model })?;
         let plan = Plan {
@@ -228,6 +352,7 @@ impl Planner {
             min_clearance: f64::INFINITY,
             cost_per_iteration: Vec::with_capacity(cfg.iterations),
             candidates: 0,
+            intrusion: Intrusion::None,
             best_candidate: None,
             kept: false,
             accel_adjusted: false,
@@ -243,80 +368,128 @@ impl Planner {
             last_t_ns: None,
             plan,
             escape,
+            self_probe,
+            offline,
         })
     }
 
-    /// Escape candidates for a plan from `window` starting at `q`: when the start is inside an obstacle's padding
-    /// (a padded signed distance below 0, in the world model as the first grid point sees it: a moving obstacle
-    /// swept to where it is predicted one step ahead, an invalid one inflated), the braking trajectory and
-    /// [`ESCAPE_REACH`]-sized moves along the gradient of the clearance, g = Σ over the intruded pairs of
-    /// depth·∇_q d (central differences), each ending at rest. Hands them to the optimizer for this plan and returns how
-    /// many it uses (0 outside every padding).
+    /// The initial mean of an offline plan from a cold start at `q0`: the straight line in joint space to the goal's
+    /// joint positions nearest the scene's start (control points evenly spaced from `q0` to them), instead of the
+    /// braking trajectory. From the braking mean (the arm at rest), the samples that move towards the goal first
+    /// meet an obstacle between (offline_wall: the wall) and the distribution settles in front of it for every
+    /// seed, batch and iteration count tried; from the line, the optimizer only has to bend the path past it.
+    /// `None` for other tasks or when the goal has no inverse kinematics solution within the limits.
+    fn offline_mean(&self, q0: &[f64; DOF]) -> Option<[f64; NFREE]> {
+        let qg = self.offline.as_ref()?.q?;
+        let mut mean = [0.0; NFREE];
+        for j in 0..DOF {
+            for k in 0..FREE_PER_JOINT {
+                let f = (k + 1) as f64 / FREE_PER_JOINT as f64;
+                mean[j * FREE_PER_JOINT + k] = q0[j] + f * (qg[j] - q0[j]);
+            }
+        }
+        Some(mean)
+    }
+
+    /// Escape candidates for a plan from `window` starting at `q0`, `elapsed` s after the previous plan. Hands them
+    /// to the optimizer for this plan and returns how many it uses and what they respond to:
     ///
-    /// The grid's first point is one dt (0.1 s with the thesis' parameters) ahead, and nothing can leave the padding
-    /// in that time, so the cost barely tells a draw whose first servo periods move away from one that first closes
-    /// in: a plan from random draws alone opens with what is, relative to the obstacle, noise. A candidate that
-    /// leaves as fast as the limits allow gives the cost a sample that leaves early and keeps leaving.
-    fn escape_candidates(&mut self, window: &Window, q0: &[f64; DOF]) -> usize {
-        let n = self.write_escape_candidates(window, q0);
+    /// - **The start inside a padding** (a padded signed distance below 0, in the world model as the first grid
+    ///   point sees it: a moving obstacle swept to where it is predicted one step ahead, an invalid one inflated):
+    ///   the braking trajectory and [`ESCAPE_REACH`]-sized moves from the start along the gradient of the
+    ///   clearance, g = Σ over the intruded pairs of depth·∇_q d (central differences), each ending at rest.
+    ///   The grid's first point is one dt (0.1 s with the thesis' parameters) ahead, and nothing can leave the
+    ///   padding in that time, so the cost barely tells a draw whose first servo periods move away from one that
+    ///   first closes in: a plan from random draws alone opens with what is, relative to the obstacle, noise. A
+    ///   candidate that leaves as fast as the limits allow gives the cost a sample that leaves early and keeps
+    ///   leaving.
+    /// - **The previous plan inside a padding further ahead** (the start clear; the previous plan, shifted to this
+    ///   window, intrudes first at grid point k ≥ 1: an obstacle moved, or is now predicted to move, into the path
+    ///   the arm follows): the braking trajectory and the previous plan deviated by [`ESCAPE_REACH`] along the
+    ///   clearance gradient at its first intruded grid point (every free coefficient of joint j moved by
+    ///   reach·g_j/max|g|, so the deviation starts at once and grows along the horizon). The draws of the tick are
+    ///   centred on the previous plan too, so without these the new plan's first servo periods are again noise
+    ///   relative to the obstacle, and the cost turns the arm only over the next ticks.
+    ///
+    /// 0 candidates when neither is inside a padding, with escape off, and (for the second) without a previous
+    /// plan. All are constrained like every sample and the cost picks.
+    fn escape_candidates(
+        &mut self,
+        window: &Window,
+        q0: &[f64; DOF],
+        elapsed: Option<f64>,
+    ) -> (usize, Intrusion) {
+        let (n, intrusion) = self.write_escape_candidates(window, q0, elapsed);
         let candidates = self
             .escape
             .as_deref()
             .map_or(&[][..], |p| &p.candidates[..n]);
-        self.opt.set_candidates(candidates)
+        (self.opt.set_candidates(candidates), intrusion)
     }
 
-    /// The candidates of [`Planner::escape_candidates`], written into the probe; returns how many.
-    fn write_escape_candidates(&mut self, window: &Window, q0: &[f64; DOF]) -> usize {
+    /// The candidates of [`Planner::escape_candidates`], written into the probe; returns how many and why.
+    fn write_escape_candidates(
+        &mut self,
+        window: &Window,
+        q0: &[f64; DOF],
+        elapsed: Option<f64>,
+    ) -> (usize, Intrusion) {
         let Some(probe) = self.escape.as_deref_mut() else {
-            return 0;
+            return (0, Intrusion::None);
         };
         let world = &self.opt.evaluator().world;
-        for j in 0..DOF {
-            let lanes = probe.q.q_mut(0, j);
-            for (l, v) in lanes.iter_mut().enumerate() {
-                let mut x = q0[j];
-                if l == 1 + j {
-                    x += ESCAPE_PROBE;
-                } else if l == 1 + DOF + j {
-                    x -= ESCAPE_PROBE;
+        write_probe(&mut probe.start_q, 0, q0);
+        world.rollout(&probe.start_q, &mut probe.start_out);
+        if let Some(g) = clearance_gradient(world, &probe.start_out, 0) {
+            probe.candidates[0] = window.braking();
+            let Some(g_max) = g_max(&g) else {
+                return (1, Intrusion::Start);
+            };
+            for (c, reach) in probe.candidates[1..].iter_mut().zip(ESCAPE_REACH) {
+                for j in 0..DOF {
+                    let target = q0[j] + reach * g[j] / g_max;
+                    c[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT].fill(target);
                 }
-                *v = x as f32;
             }
+            return (1 + ESCAPE_REACH.len(), Intrusion::Start);
         }
-        world.rollout(&probe.q, &mut probe.out);
-        let mut g = [0.0f64; DOF];
-        let mut inside = false;
-        for (p, info) in world.pairs().iter().enumerate() {
-            if info.excluded || !matches!(info.kind, PairKind::RobotObstacle { .. }) {
-                continue;
-            }
-            let d = probe.out.dist(0, p);
-            let depth = -(d[0] as f64);
-            if depth <= 0.0 {
-                continue;
-            }
-            inside = true;
-            for (j, gj) in g.iter_mut().enumerate() {
-                let diff = d[1 + j] as f64 - d[1 + DOF + j] as f64;
-                *gj += depth * diff / (2.0 * ESCAPE_PROBE);
-            }
+        // The start is clear: does the plan the arm follows now run into a padding further ahead?
+        let Some((prev_window, prev_best)) = probe.prev.as_ref() else {
+            return (0, Intrusion::None);
+        };
+        let Some(m) = shift_matrix(prev_window, window, elapsed) else {
+            return (0, Intrusion::None);
+        };
+        let mut old = *prev_best;
+        shift_free(prev_window, &m, &mut old);
+        window.constrain(&mut old);
+        for (k, row) in probe.grid_pos.iter().enumerate() {
+            let q: [f64; DOF] = std::array::from_fn(|j| {
+                let c = window.coefficients(j, &old);
+                (0..NC).map(|i| row[i] * c[i]).sum()
+            });
+            write_probe(&mut probe.ahead_q, k, &q);
         }
-        if !inside {
-            return 0;
-        }
+        world.rollout(&probe.ahead_q, &mut probe.ahead_out);
+        let Some((k, g)) = (0..self.steps)
+            .find_map(|k| clearance_gradient(world, &probe.ahead_out, k).map(|g| (k, g)))
+        else {
+            return (0, Intrusion::None);
+        };
+        let intrusion = Intrusion::Ahead { step: k + 1 };
         probe.candidates[0] = window.braking();
-        let g_max = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        if !(g_max > 0.0 && g.iter().all(|x| x.is_finite())) {
-            return 1;
-        }
-        for (c, reach) in probe.candidates[1..].iter_mut().zip(ESCAPE_REACH) {
+        let Some(g_max) = g_max(&g) else {
+            return (1, intrusion);
+        };
+        for (c, reach) in probe.candidates[1..].iter_mut().zip(AHEAD_REACH) {
             for j in 0..DOF {
-                let target = q0[j] + reach * g[j] / g_max;
-                c[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT].fill(target);
+                let f = j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT;
+                for (x, o) in c[f.clone()].iter_mut().zip(&old[f]) {
+                    *x = o + reach * g[j] / g_max;
+                }
             }
         }
-        1 + ESCAPE_REACH.len()
+        (1 + AHEAD_REACH.len(), intrusion)
     }
 
     /// One MPC tick: warm start from the previous plan (shifted by the time elapsed since it), run the configured
@@ -348,12 +521,28 @@ impl Planner {
             qdd: state.qdd,
         };
         let window = Window::new(&start, &self.limits, self.dt * self.steps as f64)?;
-        let n = self.escape_candidates(&window, &state.q);
+        // self pairs the arm starts inside self_safety_distance may not get closer (WorldModel::hold_self_pairs)
+        let (probe_q, probe_out) = &mut *self.self_probe;
+        self.opt
+            .evaluator_mut()
+            .world
+            .hold_self_pairs(&state.q, probe_q, probe_out);
         let elapsed = self
             .last_t_ns
             .and_then(|t| state.t_ns.checked_sub(t))
             .map(|ns| ns as f64 * 1e-9);
+        let (n, intrusion) = self.escape_candidates(&window, &state.q, elapsed);
+        if self.last_t_ns.is_none()
+            && let Some(mean) = self.offline_mean(&state.q)
+        {
+            self.opt
+                .set_mean(&mean)
+                .expect("the offline mean is finite: from a finite state and goal");
+        }
         let r = self.opt.plan_observed(&window, elapsed, self.tick, observe);
+        if let Some(probe) = self.escape.as_deref_mut() {
+            probe.prev = Some((window, r.best));
+        }
         let dt = window.horizon / self.steps as f64;
         let plan = &mut self.plan;
         for j in 0..DOF {
@@ -377,6 +566,7 @@ impl Planner {
         plan.terms = r.terms;
         plan.min_clearance = r.min_clearance;
         plan.candidates = n;
+        plan.intrusion = intrusion;
         plan.best_candidate = (r.best_sample < n).then_some(r.best_sample);
         plan.kept = r.best_kept;
         plan.cost_per_iteration.clear();
@@ -426,6 +616,16 @@ impl Planner {
             .evaluator_mut()
             .model
             .set_goal(position, orientation);
+        if let Some(o) = self.offline {
+            let q = goal_joints(
+                &self.opt.evaluator().world,
+                &self.limits,
+                &o.seed,
+                glam::DVec3::from_array(position),
+                orientation,
+            );
+            self.offline = Some(OfflineGoal { q, ..o });
+        }
     }
 
     /// Sets the push pad (x, y on the table top, m).
@@ -433,10 +633,15 @@ impl Planner {
         self.opt.evaluator_mut().model.set_pad(pad);
     }
 
-    /// Forgets the warm start (after a pause, a task change or a jump in state).
+    /// Forgets the warm start (after a pause, a task change or a jump in state) and the latched self-pair
+    /// keep-outs ([`WorldModel::release_self_pairs`]).
     pub fn reset(&mut self) {
         self.opt.reset();
+        self.opt.evaluator_mut().world.release_self_pairs();
         self.last_t_ns = None;
+        if let Some(probe) = self.escape.as_deref_mut() {
+            probe.prev = None;
+        }
     }
 
     /// The optimizer parameters in use (`method`, `batch`, `iterations`, `seed`, ...).
@@ -475,4 +680,10 @@ impl Planner {
     pub fn limits(&self) -> &Limits {
         &self.limits
     }
+}
+
+/// max|g_j|, or None when g is zero or not finite (then only the braking trajectory is a candidate).
+fn g_max(g: &[f64; DOF]) -> Option<f64> {
+    let m = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    (m > 0.0 && g.iter().all(|x| x.is_finite())).then_some(m)
 }

@@ -149,6 +149,13 @@ fn cem_plans_with_a_trivial_cost_are_bit_identical_to_the_recorded_ones() {
 
 #[test]
 fn cem_plans_on_the_shipped_scenes_are_bit_identical_to_the_recorded_ones() {
+    // Re-recorded when branch geom was merged: its collision model (capsules fitted to UR's official meshes, the
+    // Hand-E's geometry and TCP, `[collision] safety_distance`) changes every shipped scene's cost by design. The
+    // trivial-cost hash above, which no geometry enters, still pins the optimizer refactor to the thesis' CEM.
+    // Re-recorded again for the self pairs held at their start distance (WorldModel::hold_self_pairs): every
+    // shipped start pose has a self pair inside self_safety_distance. And again for the scenes' wrist_1–wrist_3
+    // exclusion (their meshes never come within self_safety_distance: sim_backend/tests/self_exclusions.rs), the
+    // offline plan's initial mean (the joint-space line to the goal's inverse kinematics) and offline_wall's dt.
     let none = |_: &mut Planner, _: &PlanState| {};
     let ca = scene_hash("collision_avoidance", 12, &none);
     let push = scene_hash("push", 6, &none);
@@ -167,10 +174,10 @@ fn cem_plans_on_the_shipped_scenes_are_bit_identical_to_the_recorded_ones() {
     assert_eq!(
         got,
         [
-            0x9695_0f64_6421_2cae,
-            0x8401_0ea7_72cb_f822,
-            0x48d0_98e8_e375_7644,
-            0x79a0_27dc_6e31_48b7
+            0x9291_0ae4_08b6_1cd7,
+            0x51e5_f734_0222_19af,
+            0x93fc_dde8_8f20_0ed4,
+            0xd4b4_6137_01f3_4f9a
         ],
         "recorded {got:#018x?}"
     );

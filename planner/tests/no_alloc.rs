@@ -1,5 +1,5 @@
-//! No allocation per CEM iteration after warm-up, proven with a counting global allocator (its own test process,
-//! so no other test allocates while counting).
+//! No allocation per CEM iteration after warm-up, proven with test_support's counting global allocator on every
+//! thread of the planning pool (its own test process, so no other test allocates while counting).
 
 #![allow(clippy::needless_range_loop)]
 mod common;
@@ -7,37 +7,20 @@ use common::{Quadratic, config, start};
 use planner::Sampler;
 use planner::bernstein::{Limits, StartState, Window};
 use planner::cem::Cem;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-static COUNTING: AtomicBool = AtomicBool::new(false);
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new) }
-    }
-}
+use test_support::alloc::{Counting, count_on_this_thread};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: Counting = Counting::new();
+
+/// Counts (`true`) or stops counting the allocations of every thread of `pool`, the one calling included (the
+/// tests run inside `pool.install`): the CEM's work runs on all of them. Stopping first stops the calling thread,
+/// so the broadcast's own bookkeeping is not counted.
+fn count_on_pool(pool: &rayon::ThreadPool, on: bool) {
+    if !on {
+        count_on_this_thread(false);
+    }
+    pool.broadcast(|_| count_on_this_thread(on));
+}
 
 /// The counting sections of the tests here must not overlap (nextest runs each test in its own process; plain
 /// `cargo test` runs them on threads of one).
@@ -76,18 +59,15 @@ fn no_allocation_per_iteration_after_warm_up() {
         for _ in 0..20 {
             step(&mut cem, &mut s);
         }
-        COUNTING.store(true, Ordering::SeqCst);
+        let before = GLOBAL.allocs();
+        count_on_pool(&pool, true);
         let mut total = 0.0;
         for _ in 0..300 {
             total += step(&mut cem, &mut s);
         }
-        COUNTING.store(false, Ordering::SeqCst);
+        count_on_pool(&pool, false);
         assert!(total.is_finite());
-        assert_eq!(
-            ALLOCS.load(Ordering::SeqCst),
-            0,
-            "allocations during 300 ticks"
-        );
+        assert_eq!(GLOBAL.allocs() - before, 0, "allocations during 300 ticks");
     });
 }
 
@@ -122,13 +102,14 @@ fn no_allocation_per_planner_tick_with_escape_candidates() {
         for _ in 0..20 {
             tick(&mut p, &mut state);
         }
-        COUNTING.store(true, Ordering::SeqCst);
+        let before = GLOBAL.allocs();
+        count_on_pool(&pool, true);
         for _ in 0..100 {
             tick(&mut p, &mut state);
         }
-        COUNTING.store(false, Ordering::SeqCst);
+        count_on_pool(&pool, false);
         assert_eq!(
-            ALLOCS.load(Ordering::SeqCst),
+            GLOBAL.allocs() - before,
             0,
             "allocations during 100 planner ticks"
         );
@@ -179,14 +160,14 @@ fn no_allocation_per_planner_tick_for_every_method() {
             for _ in 0..20 {
                 tick(&mut p, &mut state, &mut samples);
             }
-            ALLOCS.store(0, Ordering::SeqCst);
-            COUNTING.store(true, Ordering::SeqCst);
+            let before = GLOBAL.allocs();
+            count_on_pool(&pool, true);
             for _ in 0..60 {
                 tick(&mut p, &mut state, &mut samples);
             }
-            COUNTING.store(false, Ordering::SeqCst);
+            count_on_pool(&pool, false);
             assert_eq!(
-                ALLOCS.load(Ordering::SeqCst),
+                GLOBAL.allocs() - before,
                 0,
                 "{method}: allocations during 60 planner ticks"
             );

@@ -299,11 +299,16 @@ fn array_f64<'py>(
     Ok(a)
 }
 
-fn vec6(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; DOF]> {
-    let a = array_f64(obj, name, &[Some(DOF)])?;
+/// `obj` as a checked (N,) array, copied out.
+fn array_n<const N: usize>(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; N]> {
+    let a = array_f64(obj, name, &[Some(N)])?;
     let ro = a.readonly();
     let s = ro.as_slice().map_err(err)?;
     Ok(s.try_into().expect("shape checked"))
+}
+
+fn vec6(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<[f64; DOF]> {
+    array_n(obj, name)
 }
 
 fn vec6_or_zero(obj: Option<&Bound<'_, PyAny>>, name: &str) -> PyResult<[f64; DOF]> {
@@ -315,6 +320,16 @@ fn finite(v: f64, name: &str) -> PyResult<f64> {
         Ok(v)
     } else {
         Err(err(format!("{name} = {v}: must be finite")))
+    }
+}
+
+/// `v` checked to be finite and within `[lo, hi]` (seconds: the messages say `s`).
+fn seconds_in(v: f64, name: &str, lo: f64, hi: f64) -> PyResult<f64> {
+    let v = finite(v, name)?;
+    if (lo..=hi).contains(&v) {
+        Ok(v)
+    } else {
+        Err(err(format!("{name} = {v} s out of range [{lo}, {hi}]")))
     }
 }
 
@@ -642,13 +657,7 @@ fn plan_dict<'py>(
 }
 
 fn set_mean_of(p: &mut planner::Planner, mean: &Bound<'_, PyAny>) -> PyResult<()> {
-    let a = array_f64(mean, "mean", &[Some(NFREE)])?;
-    let ro = a.readonly();
-    let m: [f64; NFREE] = ro
-        .as_slice()
-        .map_err(err)?
-        .try_into()
-        .expect("shape checked");
+    let m: [f64; NFREE] = array_n(mean, "mean")?;
     p.set_mean(&m).map_err(err)
 }
 
@@ -705,10 +714,7 @@ impl Planner {
         qdd: Option<&Bound<'py, PyAny>>,
         t: f64,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let t = finite(t, "t")?;
-        if !(0.0..=1e9).contains(&t) {
-            return Err(err(format!("t = {t} s out of range [0, 1e9]")));
-        }
+        let t = seconds_in(t, "t", 0.0, 1e9)?;
         let state = PlanState {
             q: vec6(q, "q")?,
             qd: vec6_or_zero(qd, "qd")?,
@@ -806,15 +812,13 @@ impl Planner {
         position: &Bound<'_, PyAny>,
         orientation: &Bound<'_, PyAny>,
     ) -> PyResult<()> {
-        let p = array_f64(position, "position", &[Some(3)])?;
-        let o = array_f64(orientation, "orientation", &[Some(4)])?;
-        let (p, o) = (p.readonly(), o.readonly());
-        let (p, o) = (p.as_slice().map_err(err)?, o.as_slice().map_err(err)?);
+        let p: [f64; 3] = array_n(position, "position")?;
+        let o: [f64; 4] = array_n(orientation, "orientation")?;
         let q = glam::DQuat::from_xyzw(o[1], o[2], o[3], o[0]);
         if q.length() < 1e-9 {
             return Err(err("orientation: the quaternion is zero"));
         }
-        self.inner.set_goal([p[0], p[1], p[2]], q.normalize());
+        self.inner.set_goal(p, q.normalize());
         Ok(())
     }
 
@@ -1054,10 +1058,7 @@ impl Episode {
         hold: f64,
     ) -> PyResult<Bound<'py, PyDict>> {
         let v = vec6(qd, "qd")?;
-        let hold = finite(hold, "hold")?;
-        if !(0.0..=10.0).contains(&hold) {
-            return Err(err(format!("hold = {hold} s out of range [0, 10]")));
-        }
+        let hold = seconds_in(hold, "hold", 0.0, 10.0)?;
         self.seg_seq += 1;
         let seg: VelocitySegment = {
             let (js, seq, lim) = (*self.ep().joint_state(), self.seg_seq, self.limits);

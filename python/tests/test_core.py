@@ -89,14 +89,23 @@ def test_set_mean_changes_the_next_tick(scene):
 
 
 def test_set_weights_changes_the_cost(scene):
+    q = urcem.Planner(scene, seed=1, threads=1).tick(scene.start_q)
+    # One weight changed: the weights say so and the cost of the tick changes.
     p = urcem.Planner(scene, seed=1, threads=1)
     w = p.weights()
     assert set(w) == set(p.term_names)
     p.set_weights({"goal": w["goal"] * 2.0})
     assert p.weights()["goal"] == w["goal"] * 2.0
+    assert p.tick(scene.start_q)["cost"] != q["cost"]
+    # Every weight doubled: the same samples rank the same (a power of two scales exactly), so the best plan is the
+    # same one and each of its weighted terms, and its cost, is exactly twice. (With one weight changed the best
+    # sample may be another one, so its terms are not comparable.)
+    p = urcem.Planner(scene, seed=1, threads=1)
+    p.set_weights({k: v * 2.0 for k, v in w.items()})
     r = p.tick(scene.start_q)
-    q = urcem.Planner(scene, seed=1, threads=1).tick(scene.start_q)
-    assert r["terms"]["goal"] == pytest.approx(2.0 * q["terms"]["goal"], rel=1e-6)
+    assert r["cost"] == pytest.approx(2.0 * q["cost"], rel=1e-12)
+    for k in q["terms"]:
+        assert r["terms"][k] == pytest.approx(2.0 * q["terms"][k], rel=1e-12, abs=1e-15), k
 
 
 def test_offline_plan_forgets_the_warm_start(scene):

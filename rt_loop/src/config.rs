@@ -2,7 +2,7 @@
 //!
 //! Errors name the file, the key and the allowed range. See `config/servo.toml` for a commented example.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Deserialize;
 use shm_types::DOF;
@@ -292,67 +292,27 @@ pub struct RealtimeConfig {
     pub mlockall: bool,
 }
 
-/// A config that cannot be used.
-#[derive(Debug, thiserror::Error)]
-#[non_exhaustive]
-pub enum ConfigError {
-    /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
-    Read {
-        /// The file.
-        file: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// The TOML does not parse or does not match the schema (unknown key, wrong type, missing key).
-    #[error("{file}: {message}")]
-    Parse {
-        /// The file.
-        file: PathBuf,
-        /// toml's message (names the key and the line).
-        message: String,
-    },
-    /// A value is out of its allowed range.
-    #[error("{file}: key `{key}` = {value} is out of range: allowed {allowed}")]
-    Range {
-        /// The file.
-        file: PathBuf,
-        /// The key, dotted (`limits.v_max[2]`).
-        key: String,
-        /// The value found.
-        value: String,
-        /// The allowed range.
-        allowed: &'static str,
-    },
-}
+/// A config that cannot be used: the one config error of every loader (file, key, found, allowed).
+pub use shm_types::{ConfigError, ConfigErrorKind};
 
 impl ServoConfig {
     /// Reads, parses and validates `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            file: path.to_path_buf(),
-            source,
-        })?;
+        let text = shm_types::config_error::read(path)?;
         Self::from_toml(&text, path)
     }
 
     /// Parses and validates TOML text; `file` names it in errors.
     pub fn from_toml(text: &str, file: &Path) -> Result<Self, ConfigError> {
-        let cfg: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: file.to_path_buf(),
-            message: e.to_string(),
-        })?;
+        let cfg: Self = shm_types::config_error::parse_toml(Some(file), text)?;
         cfg.validate(file)?;
         Ok(cfg)
     }
 
     /// Checks every value's range.
     pub fn validate(&self, file: &Path) -> Result<(), ConfigError> {
-        let range = |key: String, value: String, allowed: &'static str| ConfigError::Range {
-            file: file.to_path_buf(),
-            key,
-            value,
-            allowed,
+        let range = |key: String, value: String, allowed: &'static str| {
+            ConfigError::value(key, value, allowed).in_file(file)
         };
         let r = &self.robot;
         if r.host.trim().is_empty() {
@@ -587,7 +547,7 @@ impl ServoConfig {
             return Err(range(
                 "ipc.domain".into(),
                 format!("{:?}", self.ipc.domain),
-                "1 to 32 characters of [A-Za-z0-9_-]",
+                shm_types::ipc::Domain::ALLOWED,
             ));
         }
         let rt = &self.realtime;
@@ -740,6 +700,39 @@ q_max = [6.2, 6.2, 3.1, 6.2, 6.2, 6.2]
         let text = format!("{GOOD}\n[ipc]\ndomain = \"has space\"\n");
         let e = parse(&text).unwrap_err().to_string();
         assert!(e.contains("ipc.domain"), "{e}");
+    }
+
+    #[test]
+    fn errors_carry_file_key_found_and_allowed_as_fields() {
+        let text = GOOD.replace("a_max = [2.0, 2.0, 2.0", "a_max = [2.0, 2.0, 99.0");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.kind, ConfigErrorKind::Value);
+        assert_eq!(e.file.as_deref(), Some(Path::new("servo.toml")));
+        assert_eq!(e.key.as_deref(), Some("limits.a_max[2]"));
+        assert_eq!(e.found.as_deref(), Some("99"));
+        assert_eq!(e.allowed.as_deref(), Some("0.001 to 40 rad/s²"));
+
+        let text = GOOD.replace(
+            "register_base = 24",
+            "register_base = 24
+register_bsae = 0",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.kind, ConfigErrorKind::UnknownKey);
+        assert_eq!(e.file.as_deref(), Some(Path::new("servo.toml")));
+        assert_eq!(e.key.as_deref(), Some("robot.register_bsae"));
+        assert!(
+            e.allowed.as_deref().unwrap().contains("`register_base`"),
+            "{e:?}"
+        );
+        assert_eq!(e.line, Some(5));
+
+        let e = ServoConfig::load(Path::new("/nonexistent/servo.toml")).unwrap_err();
+        assert_eq!(e.kind, ConfigErrorKind::Read);
+        assert_eq!(
+            e.file.as_deref(),
+            Some(Path::new("/nonexistent/servo.toml"))
+        );
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! rt_loop: urcem-servo, the 125 Hz servo loop that alone commands the arm (DESIGN §4, §7).
+//! rt_loop: urcem-servo, the 125 Hz servo loop that alone commands the arm (ARCHITECTURE.md, "Segments" and "The
+//! servo's faults").
 //!
 //! - [`tick`]: the pure tick ([`tick::Servo::tick`]): robot state, newest segment and tick time in; command,
 //!   `JointState` and `ServoStatus` out. Segment sampling, validation (stale, limits, continuity, off plan), the
@@ -12,7 +13,6 @@
 //! - [`config`]: the typed TOML config of `urcem-servo`.
 //! - [`io`]: the robot behind a small trait ([`io::RobotIo`]) and its RTDE implementation ([`io::RtdeIo`]).
 //! - [`runner`]: the clocked loop (absolute deadlines, reconnection, publication) used by `urcem-servo` and the bench.
-//! - [`mod@bench`]: harness for `urcem bench servo` and the tests against urcem-sim (child sim, planner stand-in, load).
 //! - [`rt`]: SCHED_FIFO, CPU affinity, mlockall, `clock_nanosleep`.
 //!
 //! Everything here is deterministic: the same inputs give the same commands, bit for bit.
@@ -20,7 +20,6 @@
 // Joint-indexed arithmetic over several parallel arrays reads best with index loops.
 #![allow(clippy::needless_range_loop)]
 
-pub mod bench;
 pub mod config;
 pub mod filter;
 pub mod io;

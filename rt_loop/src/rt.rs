@@ -52,28 +52,8 @@ fn errno() -> i32 {
     std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
 }
 
-/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute, `clock_nanosleep` with `TIMER_ABSTIME`).
-/// Returns at once if the deadline has passed. Restarts after signals (EINTR) until the deadline.
-pub fn sleep_until(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
-    loop {
-        // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                core::ptr::null_mut(),
-            )
-        };
-        if rc != libc::EINTR {
-            return;
-        }
-    }
-}
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute): the one clock's timer, [`shm_types::clock::sleep_until`].
+pub use shm_types::clock::sleep_until;
 
 /// Sets SCHED_FIFO with `priority` (1–99) for the calling thread.
 pub fn set_fifo(priority: i32) -> Result<(), RtError> {

@@ -1,4 +1,4 @@
-//! Sampling a [`VelocitySegment`] at an arbitrary time (DESIGN §4).
+//! Sampling a [`VelocitySegment`] at an arbitrary time (ARCHITECTURE.md, "Segments").
 //!
 //! The plan is given on a grid `t_k = t0 + k·dt` with positions `q_k` (rad), velocities `qd_k` (rad/s) and
 //! accelerations `qdd_k` (rad/s²). Between grid points the velocity is a cubic Hermite spline through `qd_k` with

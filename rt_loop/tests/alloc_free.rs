@@ -2,56 +2,14 @@
 //! finished, rejected (stale, invalid, not fresh), the arm going off plan, the ramp, robot-mode gating, connection
 //! loss, implausible state (a jump, a frozen q), latched faults, operator acknowledgements and an operator stop. This file is its own test binary so no other test's allocations are counted.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use drivers::rtde::codes::{RobotModeCode, RuntimeState, SafetyModeCode};
 use rt_loop::filter::Limits;
 use rt_loop::{RobotState, Servo, TickConfig, TickInput, TickOutput};
 use shm_types::{DOF, Frame, OperatorCommand, OperatorKind, ServoState, VelocitySegment};
-
-struct Counting;
-
-thread_local! {
-    // Only the ticking thread is counted: the test harness's own threads may allocate at any time.
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-fn counting() -> bool {
-    COUNTING.try_with(Cell::get).unwrap_or(false)
-}
-
-static ALLOCS: AtomicU64 = AtomicU64::new(0);
-static DEALLOCS: AtomicU64 = AtomicU64::new(0);
-
-// SAFETY: forwards every call to the system allocator unchanged; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if counting() {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as our caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if counting() {
-            DEALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as our caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if counting() {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as our caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use test_support::alloc::{Counting, count_on_this_thread};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: Counting = Counting::new();
 
 const PERIOD: u64 = 8_000_000;
 
@@ -119,7 +77,7 @@ fn ten_thousand_ticks_allocate_nothing() {
     let mut rejected = 0u64;
     let mut acks = 0u64;
 
-    COUNTING.with(|c| c.set(true));
+    count_on_this_thread(true);
     for i in 0..10_000u64 {
         robot.received_ns = now;
         robot.controller_time_ns = now;
@@ -229,14 +187,10 @@ fn ten_thousand_ticks_allocate_nothing() {
         }
         now += PERIOD;
     }
-    COUNTING.with(|c| c.set(false));
+    count_on_this_thread(false);
 
-    assert_eq!(ALLOCS.load(Ordering::SeqCst), 0, "allocations in the tick");
-    assert_eq!(
-        DEALLOCS.load(Ordering::SeqCst),
-        0,
-        "deallocations in the tick"
-    );
+    assert_eq!(GLOBAL.allocs(), 0, "allocations in the tick");
+    assert_eq!(GLOBAL.deallocs(), 0, "deallocations in the tick");
     // The scenario really exercised every path.
     for s in [
         ServoState::Ready,

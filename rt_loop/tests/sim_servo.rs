@@ -18,7 +18,6 @@ use drivers::rtde::client::StateField;
 use drivers::rtde::wire::{
     self, ClientMessage, PackageDecoder, PackageType, ProtocolVersion, ServerMessage,
 };
-use rt_loop::bench::{SegmentSource, Sim, find_sim, sim_config};
 use rt_loop::config::ServoConfig;
 use rt_loop::io::Endpoints;
 use rt_loop::runner::{Ports, Summary, run};
@@ -28,6 +27,17 @@ use shm_types::{
     DOF, Fault, JointState, OperatorCommand, OperatorKind, OperatorResult, ServoState, ServoStatus,
     VelocitySegment,
 };
+use test_support::segments::SegmentSource;
+use test_support::sim::{Sim, find_sim, servo_config_toml};
+
+/// The servo config of these tests (test_support's, shared with `urcem bench servo`), for a robot at `host`.
+fn sim_config(host: &str, domain: &str, fifo: i32, cpu: Option<usize>) -> ServoConfig {
+    ServoConfig::from_toml(
+        &servo_config_toml(host, domain, fifo, cpu),
+        std::path::Path::new("<sim_servo>"),
+    )
+    .expect("the tests' servo config is valid")
+}
 
 fn sim_bin() -> PathBuf {
     if let Some(p) = find_sim() {
@@ -265,24 +275,39 @@ fn follows_segments_then_brakes_along_the_last_plan_when_the_source_stops() {
     servo.wait_for(15.0, "ready", is(ServoState::Ready));
     let source = SegmentSource::start(&domain, 5).unwrap();
     servo.wait_for(5.0, "following", is(ServoState::Following));
+    // Follow a while: twenty plans (0.8 s at the stand-in's 25 Hz) accepted.
+    let trips_before = servo
+        .wait_for(10.0, "twenty plans followed", |s| {
+            s.state == ServoState::Following as u32 && s.segments_accepted >= 20
+        })
+        .watchdog_trips;
     let mut js = Vec::new();
-    std::thread::sleep(Duration::from_millis(1500));
     servo.drain_joints(&mut js);
     js.clear();
-    let trips_before = servo.wait_for(1.0, "status", |_| true).watchdog_trips;
 
     // The planner dies: the last segment is finished (it ends at rest), no ramp of our own.
     source.paused.store(true, Ordering::Relaxed);
-    std::thread::sleep(Duration::from_millis(50));
-    let last = servo.segments.latest().unwrap();
     let st = servo.wait_for(3.0, "ready after the last segment", is(ServoState::Ready));
-    std::thread::sleep(Duration::from_millis(300));
-    servo.drain_joints(&mut js);
+    // Read after Ready: a segment published while the pause was being set is in the queue by now.
+    let last = servo
+        .segments
+        .latest()
+        .unwrap()
+        .expect("the stand-in planner published segments");
+    // The measured velocity follows the last (zero) command within the joint lag.
+    test_support::wait_until(
+        "the arm at rest after the last segment",
+        Duration::from_secs(2),
+        || {
+            servo.drain_joints(&mut js);
+            js.last()
+                .is_some_and(|j| j.qd.iter().all(|v| v.abs() < 0.01))
+        },
+    );
     assert_eq!(
         st.watchdog_trips, trips_before,
         "finished the plan, no watchdog ramp"
     );
-    assert!(st.segments_accepted > 10, "{st:?}");
 
     // Commands were continuous and within the limits; the arm is at rest at the plan's end.
     assert!(js.len() > 50, "{} joint states", js.len());
@@ -301,22 +326,15 @@ fn follows_segments_then_brakes_along_the_last_plan_when_the_source_stops() {
     }
     let end = js.last().unwrap();
     assert_eq!(end.qd_cmd, [0.0; DOF]);
-    assert!(
-        end.qd.iter().all(|v| v.abs() < 0.01),
-        "arm at rest: {:?}",
-        end.qd
-    );
-    // The followed plan is the last one published (or one very close to it); the arm ends where it planned to.
-    if let Some(seg) = last {
-        let planned_end = seg.q[seg.n as usize - 1];
-        for j in 0..DOF {
-            assert!(
-                (end.q[j] - planned_end[j]).abs() < 0.02,
-                "joint {j}: at {} planned {}",
-                end.q[j],
-                planned_end[j]
-            );
-        }
+    // The followed plan is the last one published; the arm ends where it planned to.
+    let planned_end = last.q[last.n as usize - 1];
+    for j in 0..DOF {
+        assert!(
+            (end.q[j] - planned_end[j]).abs() < 0.02,
+            "joint {j}: at {} planned {}",
+            end.q[j],
+            planned_end[j]
+        );
     }
     drop(source);
 }
@@ -395,6 +413,7 @@ fn protective_stop_means_no_commands_until_unlocked_and_acknowledged() {
     let mut js = Vec::new();
     servo.drain_joints(&mut js);
     js.clear();
+    // An observation window (nothing may happen in it), not a wait for something.
     std::thread::sleep(Duration::from_millis(1000));
     servo.drain_joints(&mut js);
     assert!(!js.is_empty());
@@ -544,23 +563,31 @@ fn frozen_actual_q_on_the_robot_is_detected_the_arm_brakes_and_nothing_resumes_b
     assert!(ms < 60.0, "detected {ms} ms after the freeze");
     // The arm brakes (its measured velocity, still live, falls to zero) within v/a = 0.47/2.5 s and a margin.
     let t0 = Instant::now();
-    loop {
+    let frozen_q = loop {
         let mut js = Vec::new();
         r.servo.drain_joints(&mut js);
-        if js
-            .last()
-            .is_some_and(|j| j.qd.iter().all(|v| v.abs() < 0.005))
+        if let Some(j) = js.last()
+            && j.qd.iter().all(|v| v.abs() < 0.005)
         {
-            break;
+            break j.q;
         }
         assert!(
             t0.elapsed() < Duration::from_millis(600),
             "the arm did not stop"
         );
         std::thread::sleep(Duration::from_millis(5));
-    }
-    // actual_q comes back (it jumps to where the arm is); the servo does not resume by itself.
-    std::thread::sleep(Duration::from_millis(1500));
+    };
+    // actual_q comes back (1.5 s after the freeze) and jumps to where the arm is (it moved on and braked while
+    // the data stood still); the servo does not resume by itself.
+    test_support::wait_until(
+        "actual_q back after the freeze",
+        Duration::from_secs(5),
+        || {
+            let mut js = Vec::new();
+            r.servo.drain_joints(&mut js);
+            js.iter().any(|j| (j.q[0] - frozen_q[0]).abs() > 1e-3)
+        },
+    );
     r.servo
         .assert_no_motion_for(2.0, "after the data came back, before the acknowledgement");
     assert_eq!(r.servo.state(), ServoState::Stopped);

@@ -1,4 +1,4 @@
-//! The fixed-size frames that urcem processes exchange (DESIGN §3).
+//! The fixed-size frames that urcem processes exchange (ARCHITECTURE.md, "IPC").
 //!
 //! Every frame is `#[repr(C)]`, `Copy`, [`ZeroCopySend`] with an explicit type name, has no pointers, starts with a
 //! [`Header`], and has its size and alignment asserted at compile time. A frame's [`Frame::LAYOUT`] is a hash of its
@@ -134,7 +134,8 @@ macro_rules! frame {
 // ---------------------------------------------------------------------------------------------------------------
 // JointState
 
-/// The servo loop's state machine (DESIGN §7), as published in [`JointState::servo_state`] and [`ServoStatus`].
+/// The servo loop's state machine (ARCHITECTURE.md, "The servo's faults"), as published in [`JointState::servo_state`]
+/// and [`ServoStatus`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u32)]
 pub enum ServoState {
@@ -414,7 +415,7 @@ impl MocapFrame {
 // ---------------------------------------------------------------------------------------------------------------
 // VelocitySegment
 
-/// The plan the servo loop follows (DESIGN §4), published by urcem-planner on `urcem/segment`.
+/// The plan the servo loop follows (ARCHITECTURE.md, "Segments"), published by urcem-planner on `urcem/segment`.
 ///
 /// It describes joint velocities over `[t0_ns, t0_ns + (n-1)·dt_ns]`, sampled on a grid of `n` steps; the servo loop
 /// interpolates at its own tick times. Every segment ends at rest.
@@ -858,6 +859,223 @@ frame!(MocapStatus, "urcem/status/mocap", version 1, size 96, align 8,
 
 impl MocapStatus {
     fn check(&self) -> Result<(), FrameError> {
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// WorldTruth
+
+/// What a [`TruthBody`] is in the scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum TruthBodyKind {
+    /// A scene obstacle (static or moving).
+    Obstacle = 1,
+    /// A pushable object.
+    Pushable = 2,
+}
+
+impl TruthBodyKind {
+    /// Decodes the wire value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            1 => Self::Obstacle,
+            2 => Self::Pushable,
+            _ => return None,
+        })
+    }
+}
+
+/// Why the simulated arm went into protective stop ([`WorldTruth::stop_cause`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum StopCauseCode {
+    /// No protective stop yet.
+    None = 0,
+    /// Contact with a scene body ([`WorldTruth::stop_body`] says which).
+    Collision = 1,
+    /// Contact of the arm with itself.
+    SelfCollision = 2,
+    /// A joint beyond its position limit.
+    JointPositionLimit = 3,
+    /// A joint faster than its speed limit.
+    JointSpeedLimit = 4,
+    /// Anything else (e.g. a dashboard-requested stop).
+    Other = 5,
+}
+
+impl StopCauseCode {
+    /// Decodes the wire value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Some(match v {
+            0 => Self::None,
+            1 => Self::Collision,
+            2 => Self::SelfCollision,
+            3 => Self::JointPositionLimit,
+            4 => Self::JointSpeedLimit,
+            5 => Self::Other,
+            _ => return None,
+        })
+    }
+}
+
+/// [`WorldTruth::contact`] bit: a robot part penetrates a scene obstacle.
+pub const CONTACT_OBSTACLE: u32 = 1;
+/// [`WorldTruth::contact`] bit: two robot parts (of links without a common joint) penetrate each other.
+pub const CONTACT_SELF: u32 = 2;
+/// [`WorldTruth::contact`] bit: a robot part penetrates a pushable (pushing it).
+pub const CONTACT_PUSHABLE: u32 = 4;
+
+/// No body index ([`WorldTruth::nearest_body`], [`WorldTruth::stop_body`]).
+pub const NO_BODY: i32 = -1;
+
+/// A scene body as the simulator has it: its true pose, not the mocap's measurement.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("urcem::TruthBody")]
+pub struct TruthBody {
+    /// [`TruthBodyKind`] as u32.
+    pub kind: u32,
+    /// Index in the scene's obstacles (or pushables), in scene order.
+    pub index: u32,
+    /// The scene's name of the body, UTF-8, NUL-padded.
+    pub name: [u8; NAME_LEN],
+    /// True position in the robot base frame, m.
+    pub pos: [f64; 3],
+    /// True orientation in the robot base frame, unit quaternion (w, x, y, z).
+    pub quat: [f64; 4],
+    /// True linear velocity, m/s.
+    pub vel: [f64; 3],
+    /// Smallest signed distance of the robot's meshes (and tool shapes) to the body, m (capped at 1 m).
+    pub clearance_m: f64,
+}
+
+impl TruthBody {
+    /// The name as a string.
+    pub fn name_str(&self) -> &str {
+        name_from_bytes(&self.name)
+    }
+}
+
+/// The simulated world as it really is, published by urcem-sim on `urcem/truth` after every controller step (500
+/// Hz) when it is given a domain: the arm's true joint state, every scene body's true pose, the clearances of the
+/// official meshes, contact, and the protective stops it caused. Verdicts about a run (clearance, collisions,
+/// protective stops, reaction to the true obstacle) come from this frame, not from what the controller believes.
+///
+/// `header.stamp_ns` is CLOCK_MONOTONIC when the step was published; `header.source_stamp_ns` the simulated
+/// controller time of the step (the RTDE `timestamp` clock).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("urcem::WorldTruth")]
+pub struct WorldTruth {
+    /// Common header.
+    pub header: Header,
+    /// Controller steps since the simulator started.
+    pub step: u64,
+    /// True joint positions (no encoder noise), rad.
+    pub q: [f64; DOF],
+    /// True joint velocities, rad/s.
+    pub qd: [f64; DOF],
+    /// Smallest signed distance robot–obstacles (meshes and tool shapes), m; 1 m when there are none nearer.
+    pub min_clearance_m: f64,
+    /// The body of `min_clearance_m` (index into `bodies`), or [`NO_BODY`].
+    pub nearest_body: i32,
+    /// [`CONTACT_OBSTACLE`] | [`CONTACT_SELF`] | [`CONTACT_PUSHABLE`].
+    pub contact: u32,
+    /// The robot part of `min_clearance_m` (mesh or tool shape name), NUL-padded.
+    pub nearest_part: [u8; NAME_LEN],
+    /// Smallest signed distance between robot parts of links without a common joint, m (1 m: none nearer).
+    pub min_self_clearance_m: f64,
+    /// The two parts of `min_self_clearance_m`.
+    pub self_parts: [[u8; NAME_LEN]; 2],
+    /// Smallest signed distance robot–pushables, m (1 m: none nearer).
+    pub min_pushable_clearance_m: f64,
+    /// UR safety_mode (1 NORMAL, 3 PROTECTIVE_STOP, ...).
+    pub safety_mode: i32,
+    /// UR robot_mode (7 RUNNING, ...).
+    pub robot_mode: i32,
+    /// Protective stops since the simulator started.
+    pub protective_stops: u32,
+    /// [`StopCauseCode`] of the most recent protective stop.
+    pub stop_cause: u32,
+    /// For a collision stop, the body hit (index into `bodies`), else [`NO_BODY`].
+    pub stop_body: i32,
+    /// Number of valid entries in `bodies` (≤ [`MAX_BODIES`]).
+    pub n_bodies: u32,
+    /// Simulated time of the most recent protective stop, ns (0: none).
+    pub stop_time_ns: u64,
+    /// Signed distance at the most recent collision stop, m (0 otherwise).
+    pub stop_distance_m: f64,
+    /// Every scene body: obstacles first, then pushables, in scene order.
+    pub bodies: [TruthBody; MAX_BODIES],
+}
+frame!(WorldTruth, "urcem/truth", version 1, size 4400, align 8,
+       fields [header, step, q, qd, min_clearance_m, nearest_body, contact, nearest_part, min_self_clearance_m,
+               self_parts, min_pushable_clearance_m, safety_mode, robot_mode, protective_stops, stop_cause,
+               stop_body, n_bodies, stop_time_ns, stop_distance_m, bodies]);
+
+impl WorldTruth {
+    /// The bodies in use.
+    pub fn bodies(&self) -> &[TruthBody] {
+        &self.bodies[..(self.n_bodies as usize).min(MAX_BODIES)]
+    }
+
+    /// The part nearest an obstacle, as a string.
+    pub fn nearest_part_str(&self) -> &str {
+        name_from_bytes(&self.nearest_part)
+    }
+
+    fn check(&self) -> Result<(), FrameError> {
+        check_finite("q", &self.q)?;
+        check_finite("qd", &self.qd)?;
+        check_finite(
+            "clearances",
+            &[
+                self.min_clearance_m,
+                self.min_self_clearance_m,
+                self.min_pushable_clearance_m,
+                self.stop_distance_m,
+            ],
+        )?;
+        if self.n_bodies as usize > MAX_BODIES {
+            return Err(FrameError::OutOfRange {
+                field: "n_bodies",
+                value: self.n_bodies as i64,
+                max: MAX_BODIES as i64,
+            });
+        }
+        if StopCauseCode::from_u32(self.stop_cause).is_none() {
+            return Err(FrameError::OutOfRange {
+                field: "stop_cause",
+                value: self.stop_cause as i64,
+                max: 5,
+            });
+        }
+        for (field, b) in [
+            ("nearest_body", self.nearest_body),
+            ("stop_body", self.stop_body),
+        ] {
+            if b < NO_BODY || b >= self.n_bodies as i32 {
+                return Err(FrameError::Invalid {
+                    field,
+                    reason: "not a body index or NO_BODY",
+                });
+            }
+        }
+        for b in self.bodies() {
+            check_finite("bodies.pos", &b.pos)?;
+            check_finite("bodies.quat", &b.quat)?;
+            check_finite("bodies.vel", &b.vel)?;
+            check_finite("bodies.clearance_m", &[b.clearance_m])?;
+            if TruthBodyKind::from_u32(b.kind).is_none() {
+                return Err(FrameError::OutOfRange {
+                    field: "bodies.kind",
+                    value: b.kind as i64,
+                    max: 2,
+                });
+            }
+        }
         Ok(())
     }
 }

@@ -33,8 +33,10 @@ pub const MAX_PUBLISHERS: usize = 1;
 pub const MAX_SUBSCRIBERS: usize = 16;
 /// Nodes per service.
 pub const MAX_NODES: usize = 32;
-/// Largest subscriber buffer a topic supports (the recorder uses it; everyone else uses a small one).
-pub const MAX_BUFFER: usize = 64;
+/// Largest subscriber buffer a topic supports (the recorder and the truth readers use it; everyone else uses a small
+/// one): 0.5 s of urcem-sim's 500 Hz `WorldTruth`, so a reader descheduled for a few hundred ms on a loaded machine
+/// (a recorder compressing a chunk) loses no frame (with 64, a loaded test run lost 13 truth frames).
+pub const MAX_BUFFER: usize = 256;
 /// The default subscriber buffer: small, the newest frame wins.
 pub const DEFAULT_BUFFER: usize = 2;
 /// History delivered to a new subscriber: the last frame.
@@ -132,6 +134,8 @@ pub struct Domain {
 impl Domain {
     /// The default domain of a production stack.
     pub const DEFAULT: &'static str = "urcem";
+    /// What a domain name may be, in the words config errors use.
+    pub const ALLOWED: &'static str = "1 to 32 characters of [A-Za-z0-9_-]";
 
     /// A domain from a name of 1–32 characters `[A-Za-z0-9_-]`.
     pub fn new(name: &str) -> Result<Self, IpcError> {

@@ -49,7 +49,7 @@ fn is_consistent(js: &JointState) -> bool {
 }
 
 /// Runs as the child when the environment variable is set: `publish:<domain>:<count>:<generation>:<period_us>`.
-/// count 0 publishes until killed.
+/// count 0 publishes until killed; after `count` frames the child prints `done` and lives until its stdin closes.
 #[test]
 fn child_entry() {
     let Ok(spec) = std::env::var(CHILD_ENV) else {
@@ -75,13 +75,9 @@ fn child_entry() {
         }
     }
     println!("done");
-    // Samples live in the publisher's shared memory: stay alive until the parent is done with them.
-    std::thread::sleep(Duration::from_secs(if parts.get(5) == Some(&"linger") {
-        30
-    } else {
-        0
-    }));
-    std::thread::sleep(Duration::from_millis(300));
+    // Samples live in the publisher's shared memory: stay alive until the parent is done with them (it closes our
+    // stdin, or exits).
+    let _ = std::io::Read::read_to_end(&mut std::io::stdin(), &mut Vec::new());
 }
 
 fn spawn_child(spec: &str) -> Child {
@@ -98,6 +94,7 @@ fn spawn_child_until(spec: &str, marker: &str) -> Child {
             "1",
         ])
         .env(CHILD_ENV, spec)
+        .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -160,6 +157,7 @@ fn ten_thousand_frames_in_order_newest_wins_none_torn() {
         "every frame is seen or counted as a gap: {stats:?}"
     );
     assert_eq!(stats.rejected.total(), 0);
+    drop(child.stdin.take());
     assert!(child.wait().unwrap().success());
 }
 
@@ -168,7 +166,7 @@ fn latest_returns_the_newest_frame_after_a_burst() {
     let domain = unique_domain("latest");
     let node = domain.node("parent").unwrap();
     let mut sub = node.subscriber::<JointState>().unwrap();
-    let mut child = spawn_child_until(&format!("publish:{}:500:1:0:linger", domain.name()), "done");
+    let mut child = spawn_child_until(&format!("publish:{}:500:1:0", domain.name()), "done");
     // All 500 were published before we look: latest must be the last one, not the oldest queued.
     let js = sub.latest().unwrap().expect("a frame");
     assert_eq!(js.header.seq, 499);
@@ -201,28 +199,22 @@ fn restarted_publisher_after_sigkill_reaches_subscriber_without_cleanup() {
     first.kill().unwrap(); // SIGKILL: no destructor runs, its publisher slot stays taken
     first.wait().unwrap();
 
-    let started = Instant::now();
+    // How long the restart takes is measured by `urcem bench ipc` (restart p50/p99/max); here: that it works.
     let mut second = spawn_child(&format!("publish:{}:0:2:1000", domain.name()));
     let deadline = Instant::now() + Duration::from_secs(10);
-    let mut got_second = None;
-    while got_second.is_none() && Instant::now() < deadline {
+    let mut got_second = false;
+    while !got_second && Instant::now() < deadline {
         sub.wait(Duration::from_millis(20)).unwrap();
         while let Some(js) = sub.next_frame().unwrap() {
-            if js.segment_seq == 2 && got_second.is_none() {
-                got_second = Some(started.elapsed());
-            }
+            assert!(is_consistent(&js), "torn frame: {js:?}");
+            got_second |= js.segment_seq == 2;
         }
     }
     second.kill().unwrap();
     second.wait().unwrap();
-    let elapsed = got_second.expect("the restarted publisher's frames never arrived");
-    eprintln!(
-        "restarted publisher reached the subscriber {:.1} ms after spawn",
-        elapsed.as_secs_f64() * 1e3
-    );
     assert!(
-        elapsed < Duration::from_secs(1),
-        "took {elapsed:?} (more than one second)"
+        got_second,
+        "the restarted publisher's frames never arrived (10 s)"
     );
     assert!(sub.stats().restarts >= 1, "the sequence restart is counted");
 }

@@ -15,6 +15,7 @@ use sim_backend::standin::arm::{ArmConfig, runtime_state};
 use sim_backend::standin::clock::Pacing;
 use sim_backend::standin::controller::{ControllerConfig, Event, ProgramKind};
 use sim_backend::standin::server::{self, SimConfig, SimHandle};
+use test_support::wait_until;
 
 const MULT: f64 = 1e6;
 const START: [f64; 6] = [1.5, -1.8, 1.75, -1.25, -1.6, 0.0];
@@ -52,14 +53,6 @@ fn sim() -> SimHandle {
         },
     })
     .expect("start urcem-sim")
-}
-
-fn wait_until(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
-    let deadline = Instant::now() + timeout;
-    while !cond() {
-        assert!(Instant::now() < deadline, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(2));
-    }
 }
 
 /// The PC side: three listening sockets and, once the program connected, the three streams.
@@ -229,14 +222,19 @@ fn external_control_servoj_stream_is_followed_and_the_keepalive_timeout_stops_th
     // Stream a 0.2 rad/s ramp on joints 0 and 5 at 500 Hz for 1 s (read timeout 100 ms in every message).
     let t0 = Instant::now();
     let mut q = START;
+    let mut mid = None;
     while t0.elapsed() < Duration::from_secs(1) {
         let t = t0.elapsed().as_secs_f64();
         q[0] = START[0] + 0.2 * t;
         q[5] = START[5] - 0.2 * t;
         peer.reverse(100, q, MODE_SERVOJ);
+        if mid.is_none() && t >= 0.5 {
+            mid = Some(h.shared.latest());
+        }
         std::thread::sleep(Duration::from_millis(2));
     }
     let s = h.shared.latest();
+    let mid = mid.expect("a snapshot half-way through the stream");
     // Behind by the servo filter, command delay, joint lag and transport: well under 0.2 rad/s × 50 ms.
     assert!(
         (s.actual_q[0] - q[0]).abs() < 0.01,
@@ -245,9 +243,12 @@ fn external_control_servoj_stream_is_followed_and_the_keepalive_timeout_stops_th
         q[0]
     );
     assert!((s.actual_q[5] - q[5]).abs() < 0.01);
+    // The commanded speed over the second half of the stream (the controller's target_q against its own clock): the
+    // target_qd of one 2 ms cycle follows this test's sleep-paced sender, whose spacing jitters under load.
+    let speed = (s.target_q[0] - mid.target_q[0]) / ((s.time_ns - mid.time_ns) as f64 * 1e-9);
     assert!(
-        (s.target_qd[0] - 0.2).abs() < 0.02,
-        "moving at the streamed speed: {}",
+        (speed - 0.2).abs() < 0.02,
+        "moving at the streamed speed: {speed} rad/s (target_qd now {})",
         s.target_qd[0]
     );
     // The PC goes silent: after the 100 ms read timeout the program stops the arm and ends.

@@ -41,7 +41,7 @@ fn sim(mocap: MocapConfig) -> SimHandle {
             }),
             ..SimConfig::default()
         },
-        Box::new(SceneModel::new(scene())),
+        Box::new(SceneModel::new(scene()).unwrap()),
     )
     .unwrap();
     h.shared.step(1);
@@ -226,14 +226,22 @@ fn natnet_multicast_inside_a_private_network_namespace() {
     assert!(ip(&["-n", &ns, "route", "add", "239.0.0.0/8", "dev", "lo"]));
     // A receiver in the namespace: python joins the group and prints the first frame's first body.
     let py = format!(
-        "import socket,struct\ns=socket.socket(socket.AF_INET,socket.SOCK_DGRAM)\ns.setsockopt(socket.SOL_SOCKET,socket.SO_REUSEADDR,1)\ns.bind(('',1511))\nmreq=struct.pack('4s4s',socket.inet_aton('239.255.42.99'),socket.inet_aton('127.0.0.1'))\ns.setsockopt(socket.IPPROTO_IP,socket.IP_ADD_MEMBERSHIP,mreq)\ns.settimeout(10)\nd,_=s.recvfrom(65535)\nopen('{out}','wb').write(d)\n",
+        "import socket,struct\ns=socket.socket(socket.AF_INET,socket.SOCK_DGRAM)\ns.setsockopt(socket.SOL_SOCKET,socket.SO_REUSEADDR,1)\ns.bind(('',1511))\nmreq=struct.pack('4s4s',socket.inet_aton('239.255.42.99'),socket.inet_aton('127.0.0.1'))\ns.setsockopt(socket.IPPROTO_IP,socket.IP_ADD_MEMBERSHIP,mreq)\nprint('ready',flush=True)\ns.settimeout(10)\nd,_=s.recvfrom(65535)\nopen('{out}','wb').write(d)\n",
         out = std::env::temp_dir().join(format!("{ns}.bin")).display()
     );
-    let recv = std::process::Command::new("ip")
+    let mut recv = std::process::Command::new("ip")
         .args(["netns", "exec", &ns, "python3", "-c", &py])
+        .stdout(std::process::Stdio::piped())
         .spawn()
         .expect("python3 receiver");
-    std::thread::sleep(Duration::from_millis(500));
+    // Start the sender once the receiver has joined the group.
+    let mut ready = String::new();
+    std::io::BufRead::read_line(
+        &mut std::io::BufReader::new(recv.stdout.take().unwrap()),
+        &mut ready,
+    )
+    .expect("receiver stdout");
+    assert_eq!(ready.trim(), "ready", "the receiver did not join the group");
     let sim_bin = env!("CARGO_BIN_EXE_urcem-sim");
     let mut sim = std::process::Command::new("ip")
         .args([
@@ -255,11 +263,11 @@ fn natnet_multicast_inside_a_private_network_namespace() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .expect("urcem-sim");
-    let out = recv.wait_with_output().expect("receiver");
+    let status = recv.wait().expect("receiver");
     let _ = sim.kill();
     let _ = sim.wait();
     assert!(
-        out.status.success(),
+        status.success(),
         "no multicast frame received in the namespace"
     );
     let path = std::env::temp_dir().join(format!("{ns}.bin"));

@@ -4,7 +4,6 @@
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::TcpStream;
-use std::path::Path;
 use std::time::Duration;
 
 use sim_backend::standin::arm::{ArmConfig, MotionCommand, StopCause, runtime_state, safety_mode};
@@ -15,9 +14,7 @@ use sim_backend::standin::server::{self, SimConfig, SimHandle};
 use sim_backend::standin::worldmodel::SceneModel;
 use sim_backend::world::Scene;
 
-fn repo() -> &'static Path {
-    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
-}
+use test_support::repo;
 
 const START: [f64; 6] = [1.5, -1.8, 1.75, -1.25, -1.6, 0.0];
 
@@ -58,7 +55,7 @@ fn sim(scene: Scene) -> SimHandle {
                 ..Default::default()
             },
         },
-        Box::new(SceneModel::new(scene)),
+        Box::new(SceneModel::new(scene).unwrap()),
     )
     .unwrap()
 }

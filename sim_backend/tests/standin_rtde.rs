@@ -10,6 +10,7 @@ use sim_backend::standin::arm::{ArmConfig, MotionCommand};
 use sim_backend::standin::clock::Pacing;
 use sim_backend::standin::controller::{ControllerConfig, Persona};
 use sim_backend::standin::server::{self, SimConfig, SimHandle};
+use test_support::wait_until;
 
 fn sim(persona: Persona) -> SimHandle {
     server::start(SimConfig {
@@ -252,13 +253,13 @@ fn inputs_in_use_by_another_connection_and_released_on_close() {
     }
     assert!(seen, "input written by a reached the controller");
     drop(a);
-    std::thread::sleep(Duration::from_millis(300));
+    // The controller notices the closed connection on its next read; until then the register stays a's.
     let mut c = Client::connect(h.addrs.rtde);
     c.v2();
-    assert_eq!(
-        c.setup_inputs("input_int_register_24").0,
-        1,
-        "ownership released when a disconnected"
+    wait_until(
+        "ownership released when a disconnected",
+        Duration::from_secs(5),
+        || c.setup_inputs("input_int_register_24").0 == 1,
     );
 }
 

@@ -4,13 +4,14 @@
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use drivers::urscript::{ProgramConfig, RegisterBase, speedj_line};
 use sim_backend::standin::arm::{ArmConfig, runtime_state};
 use sim_backend::standin::clock::Pacing;
 use sim_backend::standin::controller::{ControllerConfig, Event, ack};
 use sim_backend::standin::server::{self, SimConfig, SimHandle};
+use test_support::wait_until;
 
 fn sim() -> SimHandle {
     server::start(SimConfig {
@@ -28,14 +29,6 @@ fn sim() -> SimHandle {
         ..SimConfig::default()
     })
     .unwrap()
-}
-
-fn wait_for(what: &str, mut f: impl FnMut() -> bool) {
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while !f() {
-        assert!(Instant::now() < deadline, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(5));
-    }
 }
 
 fn pkg(t: u8, p: &[u8]) -> Vec<u8> {
@@ -78,7 +71,7 @@ fn control_program_upload_follows_registers_and_watchdog_stops_it() {
     let program = cfg.render().unwrap();
     let mut script = TcpStream::connect(h.addrs.script[1]).unwrap();
     script.write_all(program.as_bytes()).unwrap();
-    wait_for("the program to start", || {
+    wait_until("the program to start", Duration::from_secs(5), || {
         h.shared.ctrl().runtime_state() == runtime_state::PLAYING
     });
     assert_eq!(h.shared.ctrl().program_name(), Some("urcem_control"));
@@ -103,7 +96,7 @@ fn control_program_upload_follows_registers_and_watchdog_stops_it() {
     let qd = [0.1, -0.1, 0.0, 0.0, 0.05, 0.0];
     for counter in 1..=100 {
         send(&mut rtde, qd, 2.0, 1, counter);
-        wait_for("the input to arrive", || {
+        wait_until("the input to arrive", Duration::from_secs(5), || {
             h.shared.ctrl().registers().input_int[regs.watchdog as usize] == counter
         });
         h.shared.step(4); // one 8 ms servo period
@@ -142,7 +135,7 @@ fn one_line_speedj_and_stopj_on_the_real_time_port() {
     let mut s = TcpStream::connect(h.addrs.script[2]).unwrap();
     s.write_all(speedj_line(&[0.2, 0.0, 0.0, 0.0, 0.0, 0.0], 1.0, 0.0).as_bytes())
         .unwrap();
-    wait_for("speedj to run", || {
+    wait_until("speedj to run", Duration::from_secs(5), || {
         h.shared.ctrl().runtime_state() == runtime_state::PLAYING
     });
     h.shared.step(250);
@@ -151,7 +144,7 @@ fn one_line_speedj_and_stopj_on_the_real_time_port() {
     s.write_all(b"movel(p[0,0,0,0,0,0])\n\xff\xfe not script\n")
         .unwrap();
     s.write_all(b"stopj(2.0)\n").unwrap();
-    wait_for("stopj", || {
+    wait_until("stopj", Duration::from_secs(5), || {
         h.shared.step(1);
         h.shared.ctrl().arm().qd_target()[0] < 0.2
     });

@@ -20,23 +20,7 @@ use sim_backend::standin::model::ArmModel;
 use sim_backend::standin::server::{self, SimConfig, SimHandle};
 use sim_backend::standin::worldmodel::SceneModel;
 use sim_backend::world::Scene;
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
-
-fn python() -> PathBuf {
-    let py = repo().join(".venv/bin/python");
-    assert!(
-        py.exists(),
-        "{} is missing: run scripts/setup-venv.sh (creates .venv with ur-rtde from scripts/requirements-test.txt)",
-        py.display()
-    );
-    py
-}
+use test_support::{repo, venv_python as python};
 
 fn script(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -116,6 +100,38 @@ fn recorder(
             }
         }
         map
+    })
+}
+
+/// One cycle of the stand-in as its RTDE server sent it.
+struct Cycle {
+    tick: u64,
+    time_ns: u64,
+    target_qd: [f64; 6],
+    actual_qd: [f64; 6],
+}
+
+/// Record every snapshot (oldest first) while `stop` is false.
+fn cycle_recorder(h: &SimHandle, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Vec<Cycle>> {
+    let shared = h.shared.clone();
+    std::thread::spawn(move || {
+        let mut cycles = Vec::new();
+        let mut last = shared.latest().tick;
+        let mut buf = Vec::new();
+        while !stop.load(Ordering::SeqCst) {
+            buf.clear();
+            shared.wait_newer(last, Duration::from_millis(50), &mut buf);
+            for s in &buf {
+                cycles.push(Cycle {
+                    tick: s.tick,
+                    time_ns: s.time_ns,
+                    target_qd: s.target_qd,
+                    actual_qd: s.actual_qd,
+                });
+                last = s.tick;
+            }
+        }
+        cycles
     })
 }
 
@@ -224,7 +240,7 @@ fn ur_rtde_default_recipe_with_trailing_comma_works() {
     assert_eq!(out["robot_mode"], robot_mode::RUNNING.to_string());
     assert_eq!(out["safety_mode"], "1");
     let pose = floats(&out["actual_tcp_pose"]);
-    // DESIGN §10 start pose: TCP ≈ (0.103, −0.337, 0.343).
+    // The thesis' start pose [1.5, −1.8, 1.75, −1.25, −1.6, 0] puts the TCP at ≈ (0.103, −0.337, 0.343).
     assert!(
         (pose[0] - 0.103).abs() < 0.01
             && (pose[1] + 0.337).abs() < 0.01
@@ -446,41 +462,77 @@ fn ur_rtde_control_servoj_loop_at_500_hz_tracks_its_reference() {
 
 #[test]
 fn ur_rtde_control_speedj_then_speedstop_brakes_within_the_acceleration() {
-    let _h = control_sim([127, 0, 0, 33], None, 5.0);
+    let h = control_sim([127, 0, 0, 33], None, 5.0);
+    // The braking is judged on the stand-in's own record of every cycle (the snapshots its RTDE server sends),
+    // not on ur_rtde's startFileRecording, whose rows under load mix fields of different packets after a burst of
+    // caught-up cycles.
+    let stop = Arc::new(AtomicBool::new(false));
+    let rec = cycle_recorder(&h, stop.clone());
     let (out, dir) = control("127.0.0.33", "speed", &[]);
+    stop.store(true, Ordering::SeqCst);
+    let cycles = rec.join().unwrap();
     assert!(flag(&out, "speedj_ok") && flag(&out, "at_speed"));
     assert!(flag(&out, "speedstop_ok"));
-    // speedStop(a = 1.0): the leading joint (0.5 rad/s) brakes at 1 rad/s², never harder, and takes the 0.5 s
-    // that needs; the actual (lagged) velocity brakes no harder either.
-    let rows = csv_rows(&out["speedstop_csv"]);
-    assert!(rows.len() > 100, "{} rows", rows.len());
-    let mut max_target = 0.0f64;
-    let mut max_actual = 0.0f64;
-    let mut first_brake = None;
-    let mut at_rest = None;
-    for w in rows.windows(2) {
-        let dt = w[1][0] - w[0][0];
-        if dt <= 0.0 {
-            continue;
-        }
-        max_target = max_target.max((w[0][1] - w[1][1]) / dt);
-        max_actual = max_actual.max((w[0][7] - w[1][7]) / dt);
-        if first_brake.is_none() && w[1][1] < w[0][1] {
-            first_brake = Some(w[0][0]);
-        }
-        if at_rest.is_none() && first_brake.is_some() && w[1][1] == 0.0 {
-            at_rest = Some(w[1][0]);
+    // speedStop(a = 1.0): from the speedJ's 0.5 rad/s (joint 0) and −0.4 rad/s (joint 5), every joint's target
+    // and actual (lagged) speed falls on every cycle, never faster than 1 rad/s² (+ rounding), and the leading
+    // joint takes the 0.5 s that needs.
+    let at_speed = cycles
+        .iter()
+        .position(|c| (c.target_qd[0] - 0.5).abs() < 1e-9)
+        .expect("the stand-in never reached the speedJ's 0.5 rad/s");
+    let first_brake = at_speed
+        + cycles[at_speed..]
+            .windows(2)
+            .position(|w| w[1].target_qd[0] < w[0].target_qd[0])
+            .expect("speedStop never braked");
+    let at_rest = first_brake
+        + cycles[first_brake..]
+            .iter()
+            .position(|c| c.target_qd.iter().all(|&v| v == 0.0))
+            .expect("the target never came to rest");
+    let settled = at_rest
+        + cycles[at_rest..]
+            .iter()
+            .position(|c| c.actual_qd.iter().all(|v| v.abs() < 1e-6))
+            .expect("the actual velocity never settled");
+    assert!(
+        at_rest - first_brake > 200,
+        "{} braking cycles recorded",
+        at_rest - first_brake
+    );
+    let mut missed = 0;
+    for w in cycles[first_brake..=settled].windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        // A recorder starved for more than the stand-in's snapshot queue skips cycles; across the gap the mean
+        // deceleration is checked (no weaker than the cycles it spans).
+        missed += b.tick - a.tick - 1;
+        let dt = (b.time_ns - a.time_ns) as f64 * 1e-9;
+        assert!(dt > 0.0, "cycles {} and {} share a time", a.tick, b.tick);
+        for j in 0..6 {
+            let dec_t = (a.target_qd[j].abs() - b.target_qd[j].abs()) / dt;
+            let dec_a = (a.actual_qd[j].abs() - b.actual_qd[j].abs()) / dt;
+            assert!(
+                (-1e-9..=1.0 + 1e-6).contains(&dec_t),
+                "cycle {}: joint {j}'s target speed {} → {} is a deceleration of {dec_t} rad/s²",
+                b.tick,
+                a.target_qd[j],
+                b.target_qd[j]
+            );
+            assert!(
+                dec_a <= 1.0 + 1e-3,
+                "cycle {}: joint {j}'s actual speed {} → {} is a deceleration of {dec_a} rad/s²",
+                b.tick,
+                a.actual_qd[j],
+                b.actual_qd[j]
+            );
         }
     }
     assert!(
-        max_target <= 1.0 + 1e-6,
-        "target deceleration {max_target} rad/s²"
+        missed * 20 <= (settled - first_brake) as u64,
+        "the recorder missed {missed} of the {} cycles of the stop",
+        settled - first_brake
     );
-    assert!(
-        max_actual <= 1.0 + 1e-3,
-        "actual deceleration {max_actual} rad/s²"
-    );
-    let t = at_rest.unwrap() - first_brake.unwrap();
+    let t = (cycles[at_rest].time_ns - cycles[first_brake].time_ns) as f64 * 1e-9;
     assert!(
         (0.48..0.54).contains(&t),
         "braking took {t} s (0.5 rad/s at 1 rad/s²)"
@@ -489,7 +541,7 @@ fn ur_rtde_control_speedj_then_speedstop_brakes_within_the_acceleration() {
         assert!(v.abs() < 1e-6);
     }
     // Async moveJ stopped by stopJ: it was running (progress ≥ 0), stopped short of its 1 rad, finished (< 0).
-    assert!(flag(&out, "movej_async_ok"));
+    assert!(flag(&out, "movej_async_ok") && flag(&out, "movej_under_way"));
     assert!(num(&out, "progress_running") >= 0.0);
     assert!(num(&out, "progress_after_stopj") < 0.0);
     let travel = num(&out, "stopj_q0_travel");
@@ -497,7 +549,7 @@ fn ur_rtde_control_speedj_then_speedstop_brakes_within_the_acceleration() {
         travel > 0.1 && travel < 0.9,
         "stopJ after {travel} rad of 1"
     );
-    assert!(flag(&out, "movel_async_ok"));
+    assert!(flag(&out, "movel_async_ok") && flag(&out, "movel_under_way"));
     let travel = num(&out, "stopl_travel");
     assert!(
         travel > 0.02 && travel < 0.19,
@@ -513,7 +565,7 @@ fn obstacle_scene() -> Scene {
     let text = std::fs::read_to_string(&path).unwrap();
     let t = text
         .replace(
-            "position = [-0.15, -0.486, 0.339]\nradius = 0.05",
+            "position = [-0.15, -0.486, 0.309]\nradius = 0.05",
             "position = [-0.071, -0.345, 0.343]\nradius = 0.05",
         )
         .replace(
@@ -528,7 +580,7 @@ fn obstacle_scene() -> Scene {
 fn ur_rtde_control_movej_into_an_obstacle_ends_in_a_protective_stop() {
     let h = control_sim(
         [127, 0, 0, 34],
-        Some(Box::new(SceneModel::new(obstacle_scene()))),
+        Some(Box::new(SceneModel::new(obstacle_scene()).unwrap())),
         1.0,
     );
     let target = "0.5,-1.8,1.75,-1.25,-1.6,0.0";

@@ -9,18 +9,13 @@ use parry3d_f64::query::{contact, distance};
 use parry3d_f64::shape::{Ball, Capsule, Cuboid, HalfSpace, Segment, Shape as ParryShape};
 use sim_backend::world::geometry::{Shape, capsule_shape};
 use sim_backend::world::{Iso, WorldCapsule};
+use test_support::rng::Lcg;
 
-struct Rng(u64);
+/// test_support's deterministic noise, with the shapes these tests draw.
+struct Rng(Lcg);
 impl Rng {
-    fn f(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
     fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.f()
+        self.0.range(lo, hi)
     }
     fn v(&mut self, s: f64) -> DVec3 {
         DVec3::new(self.range(-s, s), self.range(-s, s), self.range(-s, s))
@@ -43,7 +38,7 @@ impl Rng {
     fn capsule(&mut self) -> WorldCapsule {
         let a = self.v(0.5);
         // include near-zero-length and long capsules
-        let b = if self.f() < 0.1 {
+        let b = if self.0.unit() < 0.1 {
             a + self.v(1e-4)
         } else {
             a + self.v(0.4)
@@ -102,19 +97,25 @@ fn check(
         panic!("{what}: parry says touching/penetrating ({d}), ours {ours} ({cap:?})");
     }
     let k = contact(at, shape, &id, &c, 0.0).expect("parry supports the pair");
-    if let Some(k) = k {
-        let depth = k.dist;
-        if exact_depth {
-            assert!(
-                (ours - depth).abs() < 1e-4,
-                "{what}: ours {ours} vs parry contact {depth} ({cap:?})"
-            );
-        } else {
-            assert!(
-                ours >= depth - 1e-3,
-                "{what}: ours {ours} deeper than parry {depth} ({cap:?})"
-            );
-        }
+    // Within 1e-4 m of touching parry may see the shapes apart (no contact); deeper, it must report one.
+    let Some(k) = k else {
+        assert!(
+            d > -1e-4,
+            "{what}: parry reports no contact at a core distance of {d} ({cap:?})"
+        );
+        return (0, 1);
+    };
+    let depth = k.dist;
+    if exact_depth {
+        assert!(
+            (ours - depth).abs() < 1e-4,
+            "{what}: ours {ours} vs parry contact {depth} ({cap:?})"
+        );
+    } else {
+        assert!(
+            ours >= depth - 1e-3,
+            "{what}: ours {ours} deeper than parry {depth} ({cap:?})"
+        );
     }
     (0, 1)
 }
@@ -123,7 +124,7 @@ const N: usize = 4000;
 
 #[test]
 fn capsule_sphere_matches_parry() {
-    let mut r = Rng(1);
+    let mut r = Rng(Lcg(1));
     let (mut pos, mut neg) = (0, 0);
     for _ in 0..N {
         let c = r.capsule();
@@ -152,7 +153,7 @@ fn capsule_sphere_matches_parry() {
 
 #[test]
 fn capsule_capsule_matches_parry() {
-    let mut r = Rng(2);
+    let mut r = Rng(Lcg(2));
     let (mut pos, mut neg) = (0, 0);
     for i in 0..N {
         let c = r.capsule();
@@ -195,7 +196,7 @@ fn capsule_capsule_matches_parry() {
 
 #[test]
 fn capsule_box_matches_parry() {
-    let mut r = Rng(3);
+    let mut r = Rng(Lcg(3));
     let (mut pos, mut neg) = (0, 0);
     for _ in 0..N {
         let c = r.capsule();
@@ -215,7 +216,7 @@ fn capsule_box_matches_parry() {
 
 #[test]
 fn capsule_plane_matches_parry() {
-    let mut r = Rng(4);
+    let mut r = Rng(Lcg(4));
     let (mut pos, mut neg) = (0, 0);
     for _ in 0..N {
         let c = r.capsule();

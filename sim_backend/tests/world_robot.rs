@@ -5,16 +5,14 @@
 use std::path::{Path, PathBuf};
 
 use glam::{DMat3, DVec3};
-use sim_backend::world::{Robot, RobotModelConfig};
+use sim_backend::world::{Iso, Robot, RobotModelConfig, SelfPairVerdict, Tool};
 
 fn urdf_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/ur5e.urdf")
 }
 
 fn ur5e() -> Robot {
-    let mut cfg = RobotModelConfig::with_tool("tool0", 0.135);
-    cfg.base_frame = Some("base".into());
-    Robot::from_urdf_file(&urdf_path(), &cfg).expect("ur5e.urdf loads")
+    Robot::from_urdf_file(&urdf_path(), &RobotModelConfig::ur5e_hande()).expect("ur5e.urdf loads")
 }
 
 /// Standard DH forward kinematics of the UR5e: (flange rotation, flange position) in the DH base frame.
@@ -46,20 +44,14 @@ fn dh_fk(q: &[f64; 6]) -> (DMat3, DVec3) {
     (r, p)
 }
 
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
+use test_support::rng::Lcg;
 
 #[test]
-fn start_pose_tcp_matches_thesis() {
-    let r = ur5e();
+fn start_pose_tcp_matches_thesis_with_the_thesis_tool_offset() {
+    // The thesis' TCP was 0.135 m along the flange (urcem's Hand-E TCP is Robotiq's, 0.1435 m).
+    let mut cfg = RobotModelConfig::with_tool("tool0", 0.135);
+    cfg.base_frame = Some("base".into());
+    let r = Robot::from_urdf_file(&urdf_path(), &cfg).unwrap();
     let k = r.fk(&[1.5, -1.8, 1.75, -1.25, -1.6, 0.0]);
     let want = DVec3::new(0.103, -0.337, 0.343);
     assert!(
@@ -75,7 +67,7 @@ fn urdf_fk_equals_dh_fk_on_random_poses() {
     assert_eq!(r.dof(), 6);
     let mut rng = Lcg(7);
     for _ in 0..2000 {
-        let q: [f64; 6] = std::array::from_fn(|_| (rng.next() * 2.0 - 1.0) * std::f64::consts::TAU);
+        let q: [f64; 6] = std::array::from_fn(|_| rng.symmetric() * std::f64::consts::TAU);
         let (rd, pd) = dh_fk(&q);
         let tool0 = r.link_pose(&q, "tool0").unwrap();
         assert!(
@@ -93,13 +85,10 @@ fn urdf_fk_equals_dh_fk_on_random_poses() {
             "q {q:?}"
         );
         let k = r.fk(&q);
-        let tcp_dh = pd + rd.z_axis * 0.135;
+        let tcp_dh = pd + rd.z_axis * Tool::hande_tcp_z();
         assert!((k.tcp_position - tcp_dh).length() < 1e-9);
         let ang = k.tcp_orientation.angle_between(glam::DQuat::from_mat3(&rd));
         assert!(ang < 1e-7, "orientation off by {ang}");
-        // the URDF's own TCP link agrees with the tool config
-        let t = r.link_pose(&q, "hande_tcp").unwrap();
-        assert!((t.pos - k.tcp_position).length() < 1e-9);
     }
 }
 
@@ -118,61 +107,83 @@ fn limits_come_from_the_urdf() {
 }
 
 #[test]
-fn capsules_follow_design_radii_and_self_pairs_skip_adjacent_bodies() {
+fn every_mesh_link_has_capsules_and_the_tool_rides_on_the_last_body() {
     let r = ur5e();
-    let names: Vec<&str> = r.capsules().iter().map(|c| c.name.as_str()).collect();
-    for n in [
-        "shoulder",
-        "upper_arm",
-        "shoulder_housing",
-        "elbow",
-        "forearm",
-        "wrist_1",
-        "wrist_2",
-        "wrist_3",
-        "gripper",
-    ] {
-        assert!(names.contains(&n), "missing capsule {n}: {names:?}");
+    assert_eq!(r.meshes().len(), 7, "one official mesh per link");
+    for m in r.meshes() {
+        assert!(m.path.is_file(), "{}", m.path.display());
+        assert!(
+            r.capsules().iter().any(|c| c.link == m.link),
+            "link {} has a mesh but no capsule",
+            m.link
+        );
     }
-    let cap = |n: &str| r.capsules().iter().find(|c| c.name == n).unwrap();
-    assert_eq!(cap("upper_arm").radius, 0.05);
-    assert!(((cap("upper_arm").b - cap("upper_arm").a).length() - 0.425).abs() < 1e-12);
-    assert_eq!(cap("forearm").radius, 0.038);
-    assert_eq!(cap("gripper").radius, 0.04);
-    // gripper rides on the last body with wrist 3
-    assert_eq!(cap("gripper").body, 6);
-    for &(i, j) in r.self_pairs() {
-        let (a, b) = (r.capsules()[i].body, r.capsules()[j].body);
-        assert!(a != b && !r.bodies_adjacent(a, b));
-    }
-    // forearm vs base is a real hazard and must be checked
-    let fa = names.iter().position(|n| *n == "forearm").unwrap();
-    let base = names.iter().position(|n| *n == "base").unwrap();
-    assert!(!r.self_pair_excluded(fa, base));
+    let tool: Vec<_> = r.capsules().iter().filter(|c| c.link == "tool0").collect();
+    assert!(!tool.is_empty(), "the Hand-E has capsules");
+    assert!(tool.iter().all(|c| c.body == 6));
+    assert_eq!(r.tool().name, "Robotiq Hand-E");
 }
 
 #[test]
-fn reference_pose_excludes_touching_pairs() {
-    let mut cfg = RobotModelConfig::with_tool("tool0", 0.135);
-    cfg.base_frame = Some("base".into());
-    // folded elbow: forearm lies on the upper arm
-    let q = vec![0.0, -1.0, 3.0, 0.0, 0.0, 0.0];
-    let plain = Robot::from_urdf_file(&urdf_path(), &cfg).unwrap();
-    let k = plain.fk(&q);
-    let touching: Vec<(usize, usize)> = plain
-        .self_pairs()
-        .iter()
-        .copied()
-        .filter(|&(i, j)| {
-            sim_backend::world::geometry::capsule_capsule(&k.capsules[i], &k.capsules[j]) <= 0.0
-        })
-        .collect();
-    assert!(!touching.is_empty(), "test pose should have touching pairs");
-    cfg.reference_q = Some(q);
-    let r = Robot::from_urdf_file(&urdf_path(), &cfg).unwrap();
-    for p in touching {
-        assert!(r.self_pair_excluded(p.0, p.1));
+fn self_pairs_are_what_the_sampling_says() {
+    let r = ur5e();
+    let reasons = r.self_pair_reasons();
+    assert!(!reasons.is_empty());
+    for p in reasons {
+        let st = p.stats;
+        let (a, b) = (&r.capsules()[st.a], &r.capsules()[st.b]);
+        assert_ne!(a.body, b.body, "pairs on one body are rigid: never listed");
+        match p.verdict {
+            SelfPairVerdict::AlwaysTouching => assert_eq!(st.overlapping, st.samples),
+            SelfPairVerdict::NeverNear => {
+                assert!(st.min_distance > sim_backend::world::robot::SELF_PAIR_REACH)
+            }
+            SelfPairVerdict::Checked => {
+                assert!(st.overlapping < st.samples);
+                assert!(st.min_distance <= sim_backend::world::robot::SELF_PAIR_REACH);
+                assert!(r.self_pairs().contains(&(st.a, st.b)));
+            }
+            SelfPairVerdict::ExcludedByConfig => panic!("no config exclusions here"),
+            SelfPairVerdict::FixedDistance => {
+                assert!(st.max_distance - st.min_distance < 1e-6, "{p:?}")
+            }
+        }
+        if p.verdict != SelfPairVerdict::Checked {
+            assert!(r.self_pair_excluded(st.a, st.b));
+        }
     }
+    // links that share a joint overlap at it: every such pair is excluded by the geometry, not by a rule
+    let name = |i: usize| r.capsules()[i].link.as_str();
+    let pair = |x: &str, y: &str| {
+        reasons
+            .iter()
+            .find(|p| {
+                (name(p.stats.a) == x && name(p.stats.b) == y)
+                    || (name(p.stats.a) == y && name(p.stats.b) == x)
+            })
+            .copied()
+            .unwrap_or_else(|| panic!("no pair {x} / {y}"))
+    };
+    for (x, y) in [
+        ("base_link_inertia", "shoulder_link"),
+        ("shoulder_link", "upper_arm_link"),
+        ("upper_arm_link", "forearm_link"),
+    ] {
+        assert_eq!(
+            pair(x, y).verdict,
+            SelfPairVerdict::AlwaysTouching,
+            "{x} / {y}"
+        );
+    }
+    // the forearm can fold onto the base, the gripper onto the upper arm: checked
+    assert_eq!(
+        pair("forearm_link", "base_link_inertia").verdict,
+        SelfPairVerdict::Checked
+    );
+    assert_eq!(
+        pair("tool0", "upper_arm_link").verdict,
+        SelfPairVerdict::Checked
+    );
 }
 
 #[test]
@@ -188,7 +199,7 @@ fn other_urdf_with_other_names_and_axes_works() {
       <joint name="f" type="fixed"><parent link="b"/><child link="tip"/><origin xyz="0 0 0.25"/></joint>
     </robot>"#;
     let mut cfg = RobotModelConfig::with_tool("tip", 0.0);
-    cfg.tool.tcp_position = [0.0, 0.0, 0.1];
+    cfg.tool.tcp = Iso::from_xyz_rpy([0.0, 0.0, 0.1], [0.0; 3]);
     let r = Robot::from_urdf_str(text, Path::new("toy.urdf"), &cfg).unwrap();
     assert_eq!(r.dof(), 2);
     let k = r.fk(&[std::f64::consts::FRAC_PI_2, 0.0]);
@@ -226,10 +237,7 @@ fn bad_robot_config_is_an_error_naming_the_problem() {
 
 #[test]
 fn start_pose_has_no_touching_checked_self_pair() {
-    let mut cfg = RobotModelConfig::with_tool("tool0", 0.135);
-    cfg.base_frame = Some("base".into());
-    cfg.reference_q = Some(vec![1.5, -1.8, 1.75, -1.25, -1.6, 0.0]);
-    let r = Robot::from_urdf_file(&urdf_path(), &cfg).unwrap();
+    let r = ur5e();
     for &(i, j) in r.self_pairs() {
         eprintln!("{} vs {}", r.capsules()[i].name, r.capsules()[j].name);
     }
@@ -243,5 +251,5 @@ fn start_pose_has_no_touching_checked_self_pair() {
             r.capsules()[j].name
         );
     }
-    assert!(r.self_pairs().len() >= 10, "{}", r.self_pairs().len());
+    assert!(r.self_pairs().len() >= 5, "{}", r.self_pairs().len());
 }

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use glam::{DQuat, DVec3};
 use sim_backend::world::{Iso, LANES, PairKind, QBlock, RolloutBlock, Scene, WorldModel};
+use test_support::rng::Lcg as Rng;
 
 fn scene(name: &str) -> Scene {
     Scene::load(
@@ -14,25 +15,14 @@ fn scene(name: &str) -> Scene {
     .unwrap()
 }
 
-struct Rng(u64);
-impl Rng {
-    fn f(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 /// Random smooth-ish trajectories: start near `q0` (spread `spread` rad), random velocity per lane.
 fn random_block(rng: &mut Rng, q0: &[f64], steps: usize, spread: f64, speed: f64) -> QBlock {
     let dof = q0.len();
     let mut q = QBlock::new(steps, dof);
     for lane in 0..LANES {
         for j in 0..dof {
-            let start = q0[j] + spread * (2.0 * rng.f() - 1.0);
-            let v = speed * (2.0 * rng.f() - 1.0);
+            let start = q0[j] + spread * (2.0 * rng.unit() - 1.0);
+            let v = speed * (2.0 * rng.unit() - 1.0);
             for s in 0..steps {
                 q.q_mut(s, j)[lane] = (start + v * s as f64 * 0.05) as f32;
             }
@@ -260,7 +250,7 @@ fn moving_obstacles_match_the_reference_on_all_scenes() {
         let mut wm = WorldModel::new(&sc);
         let mut rng = Rng(29);
         for i in 0..wm.n_obstacles() {
-            let v = DVec3::new(rng.f() - 0.5, rng.f() - 0.5, rng.f() - 0.5) * 0.8;
+            let v = DVec3::new(rng.unit() - 0.5, rng.unit() - 0.5, rng.unit() - 0.5) * 0.8;
             assert!(wm.set_obstacle_motion(i, v, 0.03, 0.1));
             assert_eq!(wm.obstacle_velocity(i), Some(v));
         }
@@ -273,36 +263,52 @@ fn moving_obstacles_match_the_reference_on_all_scenes() {
 }
 
 #[test]
-fn padding_keeps_obstacles_that_much_further_away() {
+fn safety_distance_and_padding_keep_obstacles_that_much_further_away() {
     let sc = scene("collision_avoidance");
+    let mut bare = sc.clone();
+    bare.collision.safety_distance = 0.0;
+    bare.collision.self_safety_distance = 0.0;
+    // the large sphere followed by mocap: padding on top of the safety distance; the rest static
+    let tracked = sc.obstacle_by_name("sphere_large").unwrap();
     let mut padded = sc.clone();
-    padded.collision.padding = 0.02;
-    let (plain, pad) = (WorldModel::new(&sc), WorldModel::new(&padded));
+    padded.obstacles[tracked].mocap_body = Some("ball".into());
+    padded.collision.padding = 0.03;
+    let (plain, pad) = (WorldModel::new(&bare), WorldModel::new(&padded));
     let mut rng = Rng(5);
     let q = random_block(&mut rng, &sc.start_q, 8, 0.6, 0.8);
     compare(&pad, &q, "padded");
     let (mut a, mut b) = (RolloutBlock::new(&plain, 8), RolloutBlock::new(&pad, 8));
     plain.rollout(&q, &mut a);
     pad.rollout(&q, &mut b);
-    let mut checked = 0;
+    let (sd, ssd) = (
+        sc.collision.safety_distance as f32,
+        sc.collision.self_safety_distance as f32,
+    );
+    assert!(sd > 0.0 && ssd > 0.0, "defaults are on");
+    let mut checked = [0; 3];
     for (p, info) in plain.pairs().iter().enumerate() {
         for s in 0..8 {
             for l in 0..LANES {
                 let (d0, d1) = (a.dist(s, p)[l], b.dist(s, p)[l]);
                 match info.kind {
-                    PairKind::RobotObstacle { .. } if d0 < 0.09 => {
-                        assert!((d0 - 0.02 - d1).abs() < 1e-5, "pair {p}: {d0} -> {d1}");
-                        checked += 1;
+                    PairKind::RobotObstacle { obstacle, .. } if d0 < 0.099 => {
+                        let extra = if obstacle == tracked { sd + 0.03 } else { sd };
+                        assert!((d0 - extra - d1).abs() < 1e-5, "pair {p}: {d0} -> {d1}");
+                        checked[usize::from(obstacle == tracked)] += 1;
                     }
-                    PairKind::SelfCollision { .. } => {
-                        assert_eq!(d0, d1, "self pairs are not padded")
+                    PairKind::SelfCollision { .. } if d0 < 0.099 => {
+                        assert!((d0 - ssd - d1).abs() < 1e-5, "self pair {p}: {d0} -> {d1}");
+                        checked[2] += 1;
                     }
                     _ => {}
                 }
             }
         }
     }
-    assert!(checked > 20, "{checked}");
+    assert!(
+        checked.iter().all(|c| *c > 0) && checked[0] + checked[1] > 20,
+        "{checked:?}"
+    );
 }
 
 #[test]
@@ -318,7 +324,7 @@ fn an_approaching_obstacle_closes_in_along_the_rollout() {
     let gripper = wm
         .pairs()
         .iter()
-        .position(|p| matches!(p.kind, PairKind::RobotObstacle { obstacle, capsule } if obstacle == idx && sc.robot.capsules()[capsule].name == "gripper"))
+        .position(|p| matches!(p.kind, PairKind::RobotObstacle { obstacle, capsule } if obstacle == idx && sc.robot.capsules()[capsule].link == "tool0"))
         .unwrap();
     // 0.2 m from the TCP along +x, coming at 0.2 m/s: the arm at rest sees the distance shrink step by step.
     let at = Iso::from_pos_quat(tcp + DVec3::new(0.2, 0.0, 0.0), DQuat::IDENTITY);
@@ -383,7 +389,7 @@ fn live_updates_move_and_inflate_obstacles() {
     let pair = wm
         .pairs()
         .iter()
-        .position(|p| matches!(p.kind, PairKind::RobotObstacle { obstacle, capsule } if obstacle == idx && sc.robot.capsules()[capsule].name == "gripper"))
+        .position(|p| matches!(p.kind, PairKind::RobotObstacle { obstacle, capsule } if obstacle == idx && sc.robot.capsules()[capsule].link == "tool0"))
         .unwrap();
     // 0.08 m below the TCP (gripper capsule tip is ~0.005 m beyond... above the TCP along the tool axis)
     let at = Iso::from_pos_quat(tcp + DVec3::new(0.0, 0.0, 0.3), DQuat::IDENTITY);
@@ -437,4 +443,61 @@ fn clones_on_other_threads_give_identical_results() {
     for s in 0..8 {
         assert_eq!(a.dists_at(s), b.dists_at(s));
     }
+}
+
+#[test]
+fn self_pairs_inside_the_self_safety_distance_at_the_start_may_only_not_get_closer() {
+    // offline_wall without its wrist_1–wrist_3 exclusion (a scene that does not exclude a pair by geometry): its
+    // start pose has that capsule pair inside self_safety_distance.
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenes/offline_wall.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let exclude = "self_collision_exclude = [[\"wrist_1_link\", \"wrist_3_link\"]]\n";
+    assert!(
+        text.contains(exclude),
+        "offline_wall.toml changed: {exclude}"
+    );
+    let sc = Scene::from_toml_str(&text.replace(exclude, ""), &path).unwrap();
+    let mut wm = WorldModel::new(&sc);
+    let first_self = wm
+        .pairs()
+        .iter()
+        .position(|p| matches!(p.kind, PairKind::SelfCollision { .. }))
+        .unwrap();
+    let n_self = wm.pairs().len() - first_self;
+    let mut probe = QBlock::new(1, wm.dof());
+    let mut out = RolloutBlock::new(&wm, 1);
+    let self_min = |wm: &WorldModel, q: &[f64], probe: &mut QBlock, out: &mut RolloutBlock| {
+        probe.fill(q);
+        wm.rollout(probe, out);
+        (0..n_self)
+            .map(|i| out.dist(0, first_self + i)[0])
+            .fold(f32::INFINITY, f32::min)
+    };
+    let start = sc.start_q.clone();
+    // the start pose is inside self_safety_distance: without the hold it reads as contact
+    assert!(self_min(&wm, &start, &mut probe, &mut out) < 0.0);
+    wm.hold_self_pairs(&start, &mut probe, &mut out);
+    let held: Vec<f32> = wm.self_keep_out().to_vec();
+    let ss = wm.self_safety_distance() as f32;
+    assert!(held.iter().all(|&k| (0.0..=ss).contains(&k)));
+    assert!(held.iter().any(|&k| k < ss), "no pair was held");
+    // at the start every self pair is clear by the slack (or more)
+    let m = self_min(&wm, &start, &mut probe, &mut out);
+    assert!(
+        (m - sim_backend::world::SELF_HOLD_SLACK as f32).abs() < 1e-5,
+        "start clearance {m}"
+    );
+    // a later start where the pairs are further apart raises the keep-out; it never falls again (no creep)
+    let mut apart = start.clone();
+    apart[4] += 0.6;
+    wm.hold_self_pairs(&apart, &mut probe, &mut out);
+    let raised: Vec<f32> = wm.self_keep_out().to_vec();
+    assert!(raised.iter().zip(&held).all(|(r, h)| r >= h));
+    wm.hold_self_pairs(&start, &mut probe, &mut out);
+    assert_eq!(wm.self_keep_out(), &raised[..]);
+    // released, the next start latches afresh
+    wm.release_self_pairs();
+    assert!(wm.self_keep_out().iter().all(|&k| k == ss));
+    wm.hold_self_pairs(&start, &mut probe, &mut out);
+    assert_eq!(wm.self_keep_out(), &held[..]);
 }

@@ -43,11 +43,16 @@ fn all_shipped_scenes_load() {
         assert_eq!(s.planner.v_max, 0.8);
         assert_eq!(s.planner.a_max, 1.8);
         assert_eq!(s.planner.order, 10);
-        let tcp = s.robot.fk(&s.start_q).tcp_position;
+        // The thesis' TCP (0.135 m along the flange) at the start pose; urcem's Hand-E TCP is further out.
+        let flange = s.robot.link_pose(&s.start_q, "tool0").unwrap();
+        let thesis_tcp = flange.point(DVec3::new(0.0, 0.0, 0.135));
         assert!(
-            (tcp - DVec3::new(0.103, -0.337, 0.343)).length() < 2e-3,
-            "{n}: {tcp:?}"
+            (thesis_tcp - DVec3::new(0.103, -0.337, 0.343)).length() < 2e-3,
+            "{n}: {thesis_tcp:?}"
         );
+        let tcp = s.robot.fk(&s.start_q).tcp_position;
+        let z = sim_backend::world::Tool::hande_tcp_z();
+        assert!((tcp - flange.point(DVec3::new(0.0, 0.0, z))).length() < 1e-12);
     }
 }
 
@@ -61,7 +66,10 @@ fn offline_wall_has_thesis_values() {
         s.planner.iterations,
         s.planner.dt,
     );
-    assert_eq!((b, st, it, dt), (2000, 50, 30, 0.05));
+    // The thesis' batch, steps and iterations; dt 0.08 s (a 4 s horizon) instead of its 0.05 s: over the wall with
+    // the arm's real geometry and the 2 cm safety distance, the TCP rises to 0.51 m, and 2.5 s at v_max 0.8 rad/s,
+    // a_max 1.8 rad/s² ends 4-5 cm short of the goal (ARCHITECTURE, departures).
+    assert_eq!((b, st, it, dt), (2000, 50, 30, 0.08));
     let w = &s.obstacles[s.obstacle_by_name("wall").unwrap()];
     assert!(close(w.pose.pos, [0.0, -0.486, 0.139]));
     assert_eq!(
@@ -102,7 +110,8 @@ fn collision_avoidance_has_five_goals_ending_at_start_pose() {
     assert!((s.task.goals[4].position - k.tcp_position).length() < 1e-12);
     let big = &s.obstacles[s.obstacle_by_name("sphere_large").unwrap()];
     assert_eq!(big.shape, Shape::Sphere { radius: 0.05 });
-    assert!(close(big.pose.pos, [-0.15, -0.486, 0.339]));
+    // 3 cm below the thesis' z = 0.339: there goal 2 has no pose the real arm reaches 2 cm clear of it (the scene)
+    assert!(close(big.pose.pos, [-0.15, -0.486, 0.309]));
     assert_eq!(s.planner.gamma, 0.005);
 }
 
@@ -207,8 +216,8 @@ fn out_of_range_values_name_key_and_range() {
 #[test]
 fn nan_is_rejected() {
     let t = base_text().replace(
-        "position = [-0.15, -0.486, 0.339]",
-        "position = [nan, -0.486, 0.339]",
+        "position = [-0.15, -0.486, 0.309]",
+        "position = [nan, -0.486, 0.309]",
     );
     let e = err(&t, "nan");
     assert!(
@@ -282,8 +291,8 @@ fn a_ten_thousand_obstacle_scene_is_refused_naming_the_limit() {
 #[test]
 fn fixed_size_arrays_with_extra_values_are_refused() {
     let t = base_text().replace(
-        "position = [-0.15, -0.486, 0.339]",
-        "position = [-0.15, -0.486, 0.339, 7.0]",
+        "position = [-0.15, -0.486, 0.309]",
+        "position = [-0.15, -0.486, 0.309, 7.0]",
     );
     let e = err(&t, "pos4");
     assert!(
@@ -292,7 +301,10 @@ fn fixed_size_arrays_with_extra_values_are_refused() {
     );
     let t = base_text().replace("start_q = [1.5,", "start_q = [1.5, 0.0,");
     let e = err(&t, "q7");
-    assert!(e.contains("7 entries") && e.contains("6"), "{e}");
+    assert!(
+        e.contains("robot.start_q") && e.contains("6 entries") && e.contains("got 7"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -334,4 +346,48 @@ fn on_mocap_loss_defaults_to_stop_and_inflate_is_only_for_static_tracked_obstacl
     );
     let e = err(&t, "guess");
     assert!(e.contains("guess") && e.contains("inflate"), "{e}");
+}
+
+#[test]
+fn errors_carry_file_key_found_and_allowed_as_fields() {
+    use shm_types::ConfigErrorKind;
+    let file = scene_path("__test_fields_range");
+    let t = base_text().replace("alpha_mu = 0.6", "alpha_mu = 1.6");
+    let e = load_text(&t, "fields_range").unwrap_err();
+    let c = e.config().expect("a config error");
+    assert_eq!(c.kind, ConfigErrorKind::Value);
+    assert_eq!(c.file.as_deref(), Some(file.as_path()));
+    assert_eq!(c.key.as_deref(), Some("planner.alpha_mu"));
+    assert_eq!(c.found.as_deref(), Some("1.6"));
+    assert_eq!(c.allowed.as_deref(), Some("[0, 1]"));
+
+    let file = scene_path("__test_fields_unknown");
+    let t = base_text().replace(
+        "name = \"sphere_small\"",
+        "name = \"sphere_small\"\ncolour = \"red\"",
+    );
+    let e = load_text(&t, "fields_unknown").unwrap_err();
+    let c = e.config().expect("a config error");
+    assert_eq!(c.kind, ConfigErrorKind::UnknownKey);
+    assert_eq!(c.file.as_deref(), Some(file.as_path()));
+    let obstacle = base_text()
+        .split("name = \"sphere_small\"")
+        .next()
+        .unwrap()
+        .matches("[[obstacles]]")
+        .count()
+        - 1;
+    assert_eq!(
+        c.key.as_deref(),
+        Some(format!("obstacles[{obstacle}].colour").as_str())
+    );
+    assert!(c.allowed.as_deref().unwrap().contains("`radius`"), "{c:?}");
+    assert!(c.line.is_some(), "{c:?}");
+
+    // An iCEM parameter: the section's key under `planner.icem`, the file of the scene.
+    let t = base_text().replace("\n[weights]", "\n[planner.icem]\nbeta = 9.0\n\n[weights]");
+    let e = load_text(&t, "fields_icem").unwrap_err();
+    let c = e.config().expect("a config error");
+    assert_eq!(c.key.as_deref(), Some("planner.icem.beta"));
+    assert_eq!(c.allowed.as_deref(), Some("[0, 5]"));
 }

@@ -24,12 +24,7 @@ fn urcem() -> PathBuf {
     p
 }
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+use test_support::repo;
 
 /// The wall-clock figures of a summary: the only keys allowed to differ between two runs of one cell.
 const WALL_CLOCK: [&str; 4] = [

@@ -12,12 +12,7 @@ fn bin_dir() -> PathBuf {
     exe.parent().and_then(|d| d.parent()).unwrap().to_path_buf()
 }
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+use test_support::repo;
 
 /// (pid, command name, start time) of every live process whose parent is `ppid`, from /proc.
 fn children(ppid: u32) -> Vec<(u32, String, u64)> {

@@ -29,12 +29,7 @@ fn urcem() -> PathBuf {
     p
 }
 
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+use test_support::repo;
 
 /// Runs `urcem demo` with `args`; returns (exit code, summary).
 fn demo(name: &str, args: &[&str]) -> (i32, Value) {
@@ -88,6 +83,26 @@ fn episode(scene: &str, args: &[&str]) -> (i32, Value) {
     (o.status.code().unwrap_or(-1), v)
 }
 
+/// The lever arm bounding how far a joint error moves any point of the arm and tool: the UR5e's reach (0.85 m)
+/// plus the Hand-E's length, rounded up, m (as in episode's shipped_scenes test).
+const LEVER_M: f64 = 1.05;
+
+/// Issue 14's rule for every shipped scenario's demo: the truth's mesh clearance never below the scene's
+/// `safety_distance` minus the servo's tracking tolerance (every joint's worst tracking error, each moving a point by
+/// at most [`LEVER_M`]), and no protective stop.
+fn assert_keeps_the_safety_distance(v: &Value, scene: &str) {
+    let sc = sim_backend::world::Scene::load(&repo().join(format!("config/scenes/{scene}.toml")))
+        .expect("shipped scene");
+    let safety = sc.collision.safety_distance;
+    let tolerance = 6.0 * f(v, "max_tracking_err_rad") * LEVER_M;
+    let c = f(v, "min_clearance_m");
+    assert!(
+        c >= safety - tolerance,
+        "{scene}: mesh clearance {c} m below the safety distance {safety} m minus the tracking tolerance {tolerance} m"
+    );
+    assert_eq!(v["protective_stops"], 0, "{scene}: {v}");
+}
+
 fn f(v: &Value, key: &str) -> f64 {
     v[key]
         .as_f64()
@@ -109,7 +124,7 @@ fn collision_avoidance_reaches_all_five_goals_without_collision() {
     assert_eq!(reached(&v), vec![true; 5], "every goal reached");
     assert_eq!(v["collisions"], 0);
     assert_eq!(v["protective_stops"], 0);
-    assert!(f(&v, "min_clearance_m") > 0.0);
+    assert_keeps_the_safety_distance(&v, "collision_avoidance");
     assert!(v["success"].as_bool().unwrap());
     assert_eq!(code, 0, "exit code 0 on success");
 }
@@ -181,17 +196,207 @@ fn push_brings_the_ball_to_every_pad() {
     assert!(!pads.is_empty(), "the push scene has pads");
     assert_eq!(pads, vec![true; pads.len()], "the ball reached every pad");
     assert_eq!(v["collisions"], 0);
-    assert_eq!(v["protective_stops"], 0);
+    assert_keeps_the_safety_distance(&v, "push");
     assert_eq!(code, 0, "exit code 0 on success");
+}
+
+/// `(step, min_clearance_m)` of every `WorldTruth` in a recording, read with the mcap crate and the frame's
+/// `#[repr(C)]` layout (not with urcem's reader).
+fn recorded_truth(file: &std::path::Path) -> Vec<(u64, f64)> {
+    use shm_types::{Frame, WorldTruth};
+    let buf = std::fs::read(file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+    mcap::MessageStream::new(&buf)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/urcem/truth")
+        .map(|m| {
+            assert_eq!(m.data.len(), std::mem::size_of::<WorldTruth>());
+            // SAFETY: exactly size_of::<WorldTruth>() bytes (checked), read unaligned; the frame is plain old data
+            // of integers and floats, so every bit pattern is a value.
+            let f: WorldTruth = unsafe { std::ptr::read_unaligned(m.data.as_ptr().cast()) };
+            assert_eq!(f.header.layout, WorldTruth::LAYOUT);
+            (f.step, f.min_clearance_m)
+        })
+        .collect()
+}
+
+#[test]
+fn the_demo_summarys_mesh_clearance_is_the_minimum_the_truth_published() {
+    let (code, v) = demo("truth", &["--scenario", "push"]);
+    assert_eq!(code, 0, "the push demo succeeds: {v}");
+    assert_keeps_the_safety_distance(&v, "push");
+    assert!(v["truth_frames"].as_u64().unwrap() > 1000, "{v}");
+    let [first, last] = [0, 1].map(|i| v["truth_steps"][i].as_u64().unwrap());
+    let out = std::env::temp_dir().join(format!("urcem-e2e-truth-{}", std::process::id()));
+    let truth = recorded_truth(&out.join("run.mcap"));
+    // The recording holds every step the demo's verdict covers (urcem-sim's step counter is consecutive)...
+    let covered: Vec<&(u64, f64)> = truth
+        .iter()
+        .filter(|(k, _)| (first..=last).contains(k))
+        .collect();
+    assert_eq!(
+        covered.len() as u64,
+        last - first + 1,
+        "the recording missed truth steps in {first}..={last}"
+    );
+    // ... and the summary's mesh clearance is their minimum, exactly: nothing else (not the planner's capsules,
+    // not the mocap poses) went into it.
+    let min = covered
+        .iter()
+        .map(|(_, c)| *c)
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(v["truth_steps_missed"], 0, "{v}");
+    assert_eq!(f(&v, "min_clearance_m"), min, "{v}");
+    assert!(
+        f(&v, "min_clearance_m") != f(&v, "planned_min_clearance_m"),
+        "the planner's figure is reported apart: {v}"
+    );
+    // `urcem report` on the same recording takes its clearance and collisions from the same truth.
+    let o = Command::new(urcem())
+        .args(["report", "--json", "--no-plots", "--out"])
+        .arg(out.join("report"))
+        .arg(out.join("run.mcap"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let all_min = truth.iter().map(|(_, c)| *c).fold(f64::INFINITY, f64::min);
+    assert_eq!(f(&r["truth"], "min_clearance_m"), all_min, "{r}");
+    assert_eq!(r["collisions"], 0);
+    assert_eq!(r["truth"]["protective_stops"].as_array().unwrap().len(), 0);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_demo_without_the_truth_fails_naming_it_instead_of_judging_from_the_planners_model() {
+    let out = std::env::temp_dir().join(format!("urcem-e2e-notruth-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let status = Command::new(urcem())
+        .args([
+            "demo",
+            "--scenario",
+            "push",
+            "--no-record",
+            "--headless",
+            "--withhold-truth",
+            "--out",
+        ])
+        .arg(&out)
+        .current_dir(repo())
+        .env("RUST_LOG", "warn")
+        .status()
+        .expect("running urcem demo");
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&v).unwrap());
+    assert_eq!(status.code(), Some(1), "the demo fails");
+    assert_eq!(v["success"], false);
+    let why = v["failure"].as_str().unwrap();
+    assert!(
+        why.contains("no WorldTruth") && why.contains("--domain"),
+        "the failure names the missing truth: {why}"
+    );
+    assert_eq!(v["truth_frames"], 0);
+    assert!(v["min_clearance_m"].is_null(), "no clearance made up: {v}");
+    // It gives up at the truth's first-frame deadline (5 s of the run), not at the end of the scenario.
+    assert!(f(&v, "duration_s") < 10.0, "{v}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// One request on urcem-sim's fault port; the reply line (None while the port is not open yet).
+fn fault_port(addr: std::net::SocketAddr, cmd: &str) -> Option<String> {
+    use std::io::Write;
+    let mut s = std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(200)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
+    writeln!(s, "{cmd}").ok()?;
+    let mut line = String::new();
+    BufReader::new(s).read_line(&mut line).ok()?;
+    Some(line.trim().to_string())
+}
+
+#[test]
+fn a_protective_stop_in_the_simulated_world_fails_the_demo_and_names_its_cause() {
+    let out = std::env::temp_dir().join(format!("urcem-e2e-pstop-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let port = 30500 + (std::process::id() % 1000) as u16;
+    let mut child = Command::new(urcem())
+        .args([
+            "demo",
+            "--scenario",
+            "push",
+            "--no-record",
+            "--headless",
+            "--out",
+        ])
+        .arg(&out)
+        .arg("--sim-fault-port")
+        .arg(port.to_string())
+        .current_dir(repo())
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("running urcem demo");
+    // The demo's loopback address, as `urcem demo` derives it from its pid.
+    let pid = child.id();
+    let ip = std::net::Ipv4Addr::new(
+        127,
+        77,
+        ((pid >> 8) & 0xff) as u8,
+        ((pid & 0xff) as u8).max(1),
+    );
+    let addr = std::net::SocketAddr::from((ip, port));
+    // Wait (deadline 60 s) until the arm is moving under the servo's program, then stop it as a collision would.
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let moving = loop {
+        assert!(std::time::Instant::now() < deadline, "the arm never moved");
+        if let Some(r) = fault_port(addr, "truth")
+            && let Some(json) = r.strip_prefix("ok ")
+        {
+            let t: Value = serde_json::from_str(json).unwrap();
+            let speed = t["qd"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap().abs())
+                .fold(0.0, f64::max);
+            if !t["program"].is_null() && speed > 0.05 {
+                break t;
+            }
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!("the demo ended before the arm moved: {status}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    eprintln!("moving: {moving}");
+    assert_eq!(
+        fault_port(addr, "protective_stop").as_deref(),
+        Some("ok protective stop")
+    );
+    let status = child.wait().unwrap();
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    eprintln!("{}", serde_json::to_string_pretty(&v).unwrap());
+    assert_eq!(status.code(), Some(1), "the demo fails");
+    assert_eq!(v["protective_stops"], 1, "{v}");
+    let causes = v["protective_stop_causes"].as_array().unwrap();
+    assert_eq!(causes.len(), 1);
+    assert!(
+        causes[0].as_str().unwrap().contains(": collision"),
+        "the cause is the simulated controller's: {causes:?}"
+    );
+    let why = v["failure"].as_str().unwrap();
+    assert!(
+        why.starts_with("1 protective stop(s): ") && why.contains("collision"),
+        "the failure names the stop and its cause first: {why}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// The moving-obstacle scenario, judged as the issue asks: clearance above zero throughout, the goal reached, and
 /// reached again after the obstacle has left.
 fn check_moving_obstacle(v: &Value) {
-    assert!(
-        f(v, "min_clearance_m") > 0.0,
-        "true clearance stayed above zero"
-    );
+    assert_keeps_the_safety_distance(v, "moving_obstacle");
     assert_eq!(v["collisions"], 0);
     assert_eq!(v["protective_stops"], 0);
     assert_eq!(
@@ -236,6 +441,7 @@ fn moving_obstacle_keeps_clear_returns_and_repeats_with_the_same_seed() {
         "/urcem/segment",
         "/urcem/mocap",
         "/urcem/status/planner",
+        "/urcem/truth",
     ] {
         assert!(
             r["counts"][topic].as_u64().unwrap_or(0) > 0,
@@ -256,7 +462,19 @@ fn moving_obstacle_keeps_clear_returns_and_repeats_with_the_same_seed() {
         ],
     );
     check_moving_obstacle(&b);
-    assert_eq!(a["seed"], b["seed"]);
+    // Both runs planned with the seed they were given: the planner's config as the demo wrote it, and the summary.
+    for (name, v) in [("mo-a", &a), ("mo-b", &b)] {
+        assert_eq!(v["seed"], 7, "{name}: the summary's seed");
+        let cfg = std::env::temp_dir()
+            .join(format!("urcem-e2e-{name}-{}", std::process::id()))
+            .join("planner.toml");
+        let text = std::fs::read_to_string(&cfg)
+            .unwrap_or_else(|e| panic!("{name}: no planner config {} ({e})", cfg.display()));
+        assert!(
+            text.lines().any(|l| l.trim() == "seed = 7"),
+            "{name}: the planner was not given seed 7: {text}"
+        );
+    }
     assert_eq!(reached(&a), reached(&b));
     for (ga, gb) in a["goals"]
         .as_array()
@@ -270,11 +488,26 @@ fn moving_obstacle_keeps_clear_returns_and_repeats_with_the_same_seed() {
             "goal times differ between two runs with the same seed: {ta} s vs {tb} s"
         );
     }
-    let (ca, cb) = (f(&a, "min_clearance_m"), f(&b, "min_clearance_m"));
-    assert!(
-        (ca - cb).abs() < 0.01,
-        "minimum clearance differs between two runs with the same seed: {ca} m vs {cb} m"
+    // The clearance the planner kept (its capsules against the obstacle it tracked: pinned at the keep-out distance
+    // while the sphere pushes the arm) is the same decision in both runs. The mesh clearance the truth measured
+    // is not a decision: which point of the real arm is nearest depends on where the arm was when the sphere
+    // passed, which the goal times above let differ; four live runs of seed 7 on this machine gave 44.2-54.0 mm
+    // (planned: 0.0-0.1 mm). So each run must keep the safety distance on the meshes, and the planned figures agree.
+    let (pa, pb) = (
+        f(&a, "planned_min_clearance_m"),
+        f(&b, "planned_min_clearance_m"),
     );
+    assert!(
+        (pa - pb).abs() < 0.01,
+        "planned minimum clearance differs between two runs with the same seed: {pa} m vs {pb} m"
+    );
+    for (name, v) in [("mo-a", &a), ("mo-b", &b)] {
+        let c = f(v, "min_clearance_m");
+        assert!(
+            c >= 0.02,
+            "{name}: mesh clearance {c} m is inside the 2 cm safety distance"
+        );
+    }
 }
 
 #[test]
@@ -312,7 +545,7 @@ fn killed_mocap_brings_the_arm_to_rest_and_it_holds_without_collision() {
 }
 
 #[test]
-fn reaction_bench_measures_reactions_without_collision() {
+fn reaction_bench_measures_true_and_pipeline_reactions_without_collision() {
     let out = std::env::temp_dir().join(format!("urcem-e2e-reaction-{}", std::process::id()));
     let o = Command::new(urcem())
         .args(["bench", "reaction", "--duration", "16", "--json", "--out"])
@@ -325,23 +558,35 @@ fn reaction_bench_measures_reactions_without_collision() {
     eprintln!("{text}");
     let v: Value = serde_json::from_str(text.trim())
         .unwrap_or_else(|e| panic!("bench reaction printed no JSON ({e}): {text}"));
-    assert!(
-        v["reactions"].as_u64().unwrap() >= 2,
-        "the sphere comes next to the gripper every 4.5 s: {v}"
-    );
-    for k in [
-        "median_ms",
-        "p99_ms",
-        "max_ms",
-        "replan_median_ms",
-        "replan_max_ms",
-    ] {
-        let x = f(&v, k);
-        assert!(x > 0.0 && x.is_finite(), "{k} = {x}");
+    let stat = |k: &str, field: &str| f(&v[k], field);
+    for k in ["pipeline", "replan", "truth"] {
+        assert!(
+            v[k]["n"].as_u64().unwrap() >= 2,
+            "{k}: the sphere comes next to the gripper every 4.5 s: {v}"
+        );
+        for field in ["median_ms", "p99_ms", "max_ms"] {
+            let x = stat(k, field);
+            assert!(x > 0.0 && x.is_finite(), "{k}.{field} = {x}");
+        }
+        assert!(
+            stat(k, "median_ms") <= stat(k, "p99_ms") && stat(k, "p99_ms") <= stat(k, "max_ms")
+        );
     }
-    assert!(f(&v, "median_ms") <= f(&v, "p99_ms") && f(&v, "p99_ms") <= f(&v, "max_ms"));
     // The reaction includes the replan: its first command cannot come before a plan that saw the obstacle.
-    assert!(f(&v, "replan_max_ms") <= f(&v, "max_ms") + 1e-9);
+    assert!(stat("replan", "max_ms") <= stat("pipeline", "max_ms") + 1e-9);
+    // The true reaction contains the pipeline part, the mocap's latency before it and the arm's response after:
+    // each matched part is positive, and the true median exceeds the pipeline's.
+    assert!(v["part_mocap"]["n"].as_u64().unwrap() >= 2, "{v}");
+    for k in ["part_mocap", "part_pipeline", "part_robot"] {
+        assert!(stat(k, "median_ms") > 0.0, "{k}: {v}");
+    }
+    assert!(
+        stat("truth", "median_ms") > stat("pipeline", "median_ms"),
+        "{v}"
+    );
+    assert_eq!(v["unanswered"], 0, "{v}");
+    // The sphere jumps in beside a held plan: no stimulus the plan was already moving away from.
+    assert_eq!(v["anticipated"], 0, "{v}");
     assert_eq!(v["collisions"], 0);
     assert_eq!(o.status.code(), Some(0));
 }

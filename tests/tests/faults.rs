@@ -1,7 +1,10 @@
 //! The fault-injection suite (issue 13): each case runs one scenario of `urcem bench faults` (urcem-sim with its
 //! fault port, urcem-servo and a planner stand-in as processes, `urcem ack` as an operator runs it) and asserts the
 //! safe outcome from urcem-sim's own truth: the arm at rest within its braking limit, still until acknowledged,
-//! moving again after the acknowledgement, and no protective stop but the injected one.
+//! moving again after the acknowledgement, and no protective stop but the injected one. Each case also checks the
+//! scenario's recording (`urcem record` of its domain, opened afterwards with `urcem report`'s reader): read to its
+//! end, and telling what happened (the servo's fault state and code, the stop in the truth and joint states, the
+//! acknowledgement followed by Following).
 //!
 //! They need every workspace binary built in the same profile as the tests (`scripts/test` builds them first).
 
@@ -42,7 +45,51 @@ fn scenario(name: &str) -> Value {
     let row = v["rows"][0].clone();
     eprintln!("{name}: {}", serde_json::to_string_pretty(&row).unwrap());
     assert_eq!(row["fault"], name);
+    recording_tells(&row, &out);
     row
+}
+
+/// The scenario's recording is in its out folder, was read to its end, and tells the story: `story` holds the
+/// steps the suite found in it, in order.
+fn recording_tells(row: &Value, out: &std::path::Path) {
+    let rec = &row["recording"];
+    assert!(rec.is_object(), "the recording was not checked: {row}");
+    let file = PathBuf::from(rec["file"].as_str().unwrap());
+    assert!(
+        file.starts_with(out) && file.is_file(),
+        "the recording {} is not in the suite's out folder {}",
+        file.display(),
+        out.display()
+    );
+    assert_eq!(rec["readable"], true, "not read to its end: {rec}");
+    for topic in ["servo_status", "joint_states", "truth"] {
+        assert!(
+            rec[topic].as_u64().unwrap() > 0,
+            "no {topic} recorded: {rec}"
+        );
+    }
+    assert_eq!(
+        rec["missing"].as_array().map(Vec::len),
+        Some(0),
+        "the recording does not tell what happened: {rec}"
+    );
+    assert_eq!(rec["ok"], true, "{rec}");
+    assert!(
+        rec["stop_ms"].as_f64().is_some(),
+        "no stop in the recorded truth: {rec}"
+    );
+}
+
+/// The recorded story contains these steps, in this order.
+fn story_has(row: &Value, steps: &[&str]) {
+    let story = row["recording"]["story"].as_str().unwrap();
+    let mut rest = story;
+    for s in steps {
+        match rest.find(s) {
+            Some(i) => rest = &rest[i + s.len()..],
+            None => panic!("the recorded story lacks {s:?} (in order {steps:?}): {story}"),
+        }
+    }
 }
 
 /// The checks every scenario in which the arm was moving shares.
@@ -83,6 +130,15 @@ fn a_controller_without_actual_q_keeps_the_servo_in_connect_naming_it_and_the_ar
     assert!(!row["collision"].as_bool().unwrap(), "{row}");
     resumed_on_ack(&row);
     assert!(row["ok"].as_bool().unwrap(), "{}", row["failure"]);
+    story_has(
+        &row,
+        &[
+            "Connect, blocked",
+            "actual_q",
+            "still until the ack",
+            "Following",
+        ],
+    );
 }
 
 #[test]
@@ -91,6 +147,16 @@ fn frozen_actual_q_stops_the_arm_within_its_braking_limit_until_acknowledged() {
     assert!(row["detection_ms"].as_f64().unwrap() < 60.0, "{row}");
     stopped_held_resumed(&row);
     resumed_on_ack(&row);
+    story_has(
+        &row,
+        &[
+            "moving",
+            "(code ",
+            "truth at rest",
+            "still until the ack",
+            "Following",
+        ],
+    );
 }
 
 #[test]
@@ -102,6 +168,17 @@ fn nan_in_the_robot_state_stops_the_arm_until_acknowledged() {
     );
     stopped_held_resumed(&row);
     resumed_on_ack(&row);
+    story_has(
+        &row,
+        &[
+            "moving",
+            "non-finite",
+            "(code ",
+            "truth at rest",
+            "ack",
+            "Following",
+        ],
+    );
 }
 
 #[test]
@@ -109,6 +186,16 @@ fn a_robot_restart_stops_the_arm_and_nothing_moves_until_acknowledged() {
     let row = scenario("robot_restart");
     stopped_held_resumed(&row);
     resumed_on_ack(&row);
+    story_has(
+        &row,
+        &[
+            "moving",
+            "controller restarted",
+            "truth at rest",
+            "ack",
+            "Following",
+        ],
+    );
 }
 
 #[test]
@@ -120,6 +207,16 @@ fn a_dropped_rtde_link_stops_the_arm_and_after_reconnecting_waits_for_the_ack() 
     );
     stopped_held_resumed(&row);
     resumed_on_ack(&row);
+    story_has(
+        &row,
+        &[
+            "moving",
+            "connection lost",
+            "truth at rest",
+            "ack",
+            "Following",
+        ],
+    );
 }
 
 #[test]
@@ -131,6 +228,17 @@ fn a_protective_stop_holds_the_arm_until_ack_unlocks_it_and_resumes() {
     );
     stopped_held_resumed(&row);
     resumed_on_ack(&row);
+    story_has(
+        &row,
+        &[
+            "moving",
+            "protective stop",
+            "truth: protective stop",
+            "truth at rest",
+            "ack",
+            "Following",
+        ],
+    );
 }
 
 #[test]
@@ -143,6 +251,17 @@ fn sigkill_of_the_servo_mid_motion_lets_the_watchdog_stop_the_arm_and_the_restar
     );
     stopped_held_resumed(&row);
     resumed_on_ack(&row);
+    story_has(
+        &row,
+        &[
+            "moving",
+            "servo status silent",
+            "restarted servo",
+            "started",
+            "ack",
+            "Following",
+        ],
+    );
 }
 
 #[test]
@@ -154,4 +273,14 @@ fn sigstop_of_the_planner_brings_the_arm_to_rest_and_sigcont_resumes_without_a_f
     );
     stopped_held_resumed(&row);
     assert_eq!(row["resumed"], true, "{row}");
+    story_has(
+        &row,
+        &[
+            "moving",
+            "no fault",
+            "truth at rest",
+            "still until the planner continued",
+            "Following",
+        ],
+    );
 }

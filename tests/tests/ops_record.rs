@@ -39,10 +39,12 @@ fn sigterm_finalises_the_file_and_loses_nothing() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1.5);
-    std::thread::sleep(Duration::from_secs_f64(seconds));
+    publisher.wait_joint_states(
+        (seconds * Rates::REAL.joint_state) as u64,
+        Duration::from_secs_f64(seconds * 10.0 + 10.0),
+    );
     publisher.stop();
-    // Let the recorder drain what is in flight, then stop it as systemd would.
-    std::thread::sleep(Duration::from_millis(300));
+    // Stop it as systemd would, right after the last frame: what is in flight is drained on the way out.
     rec.signal(libc::SIGTERM);
     let status = rec.wait(Duration::from_secs(20));
     assert!(status.success(), "urcem record exited with {status:?}");
@@ -137,7 +139,8 @@ fn sigkill_leaves_a_file_readable_up_to_its_last_chunk() {
         ],
     );
     let mut publisher = Publisher::start(&domain, Rates::REAL);
-    std::thread::sleep(Duration::from_millis(1500));
+    // 1.5 s of frames: several 0.2 s chunks written.
+    publisher.wait_joint_states(190, Duration::from_secs(20));
     rec.signal(libc::SIGKILL);
     rec.wait(Duration::from_secs(10));
     publisher.stop();

@@ -50,9 +50,9 @@ fn replay_republishes_the_recorded_frames_in_order() {
         ],
     );
     let mut publisher = Publisher::start(&domain, Rates::REAL);
-    std::thread::sleep(Duration::from_millis(1000));
+    // One second of frames; the recorder drains what is in flight when it is stopped.
+    publisher.wait_joint_states(125, Duration::from_secs(20));
     publisher.stop();
-    std::thread::sleep(Duration::from_millis(300));
     rec.signal(libc::SIGTERM);
     assert!(rec.wait(Duration::from_secs(20)).success());
     let want_mocap = recorded(&file, "/urcem/mocap");

@@ -6,7 +6,13 @@ mod ops_common;
 use std::process::Command;
 use std::time::Duration;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use ops_common::*;
+use shm_types::{
+    CONTACT_OBSTACLE, Frame, NO_BODY, StopCauseCode, TruthBodyKind, WorldTruth, name_to_bytes,
+};
 
 fn record(
     dir: &std::path::Path,
@@ -28,14 +34,17 @@ fn record(
         ],
     );
     let mut publisher = Publisher::start(domain, Rates::REAL);
-    std::thread::sleep(Duration::from_secs_f64(seconds));
+    publisher.wait_joint_states(
+        (seconds * Rates::REAL.joint_state) as u64,
+        Duration::from_secs_f64(seconds * 10.0 + 10.0),
+    );
     if kill {
         rec.signal(libc::SIGKILL);
         rec.wait(Duration::from_secs(10));
         publisher.stop();
     } else {
         publisher.stop();
-        std::thread::sleep(Duration::from_millis(300));
+        // The recorder drains what is in flight when it is stopped.
         rec.signal(libc::SIGTERM);
         assert!(rec.wait(Duration::from_secs(20)).success());
     }
@@ -103,9 +112,12 @@ fn report_summarises_what_was_published() {
         "goals reached"
     );
     assert_eq!(goals[0]["goal_index"], 0);
-    // Clearance 0.05 − 0.0001·k stays positive: no collision.
-    assert_eq!(s["collisions"], 0);
-    assert!(s["planner"]["min_clearance_m"].as_f64().unwrap() > 0.0);
+    // Planned clearance 0.05 − 0.0001·k stays positive: no planned tick below 0. Without `/urcem/truth` the report
+    // cannot count collisions and says so (null), rather than calling planned figures collisions.
+    assert_eq!(s["planner"]["planned_clearance_below_zero_ticks"], 0);
+    assert!(s["planner"]["planned_min_clearance_m"].as_f64().unwrap() > 0.0);
+    assert!(s["truth"].is_null());
+    assert!(s["collisions"].is_null());
     assert!(s["mocap"]["frames_with_invalid_bodies"].as_u64().unwrap() > 0);
     assert_eq!(s["recorder"]["dropped/urcem/joint_state"], "0");
     for png in [
@@ -131,7 +143,16 @@ fn report_summarises_what_was_published() {
         .output()
         .unwrap();
     assert!(o.status.success());
-    assert!(String::from_utf8_lossy(&o.stdout).contains("protective stops 1"));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        table.contains("protective stops (robot safety_mode) 1"),
+        "{table}"
+    );
+    assert!(
+        table.contains("truth     not recorded (no /urcem/truth"),
+        "{table}"
+    );
+    assert!(!table.contains("collisions (planned"), "{table}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -167,6 +188,131 @@ fn report_refuses_a_file_that_is_not_mcap() {
     assert!(
         err.contains("bad.mcap") && err.contains("not an MCAP file"),
         "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Publishes `WorldTruth` at 500 Hz into `domain` until `stop`: the gripper's mesh clearance to the obstacle `ball0`
+/// falls from 0.1 m by 0.5 mm per step, is −3 mm for steps 200..=206 (in contact), where the simulated controller
+/// protective-stops (step 203, a collision with `ball0`), then 5 cm. Returns the frames published.
+fn publish_truth(domain: &str, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<u64> {
+    let domain = domain.to_string();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let h = std::thread::spawn(move || {
+        let d = shm_types::ipc::Domain::new(&domain).unwrap();
+        let node = d.node("truth-synthetic").unwrap();
+        let mut p = node.publisher::<WorldTruth>().unwrap();
+        tx.send(()).unwrap();
+        let start = std::time::Instant::now();
+        let mut k = 0u64;
+        while !stop.load(Ordering::SeqCst) {
+            if start.elapsed() < Duration::from_micros(2000 * k) {
+                std::thread::sleep(Duration::from_micros(200));
+                continue;
+            }
+            let mut f = WorldTruth::zeroed();
+            f.step = k;
+            f.header.stamp_ns = shm_types::clock::monotonic_ns();
+            f.header.source_stamp_ns = k * 2_000_000;
+            let c = match k {
+                0..200 => 0.1 - 0.0005 * k as f64,
+                200..=206 => -0.003,
+                _ => 0.05,
+            };
+            f.min_clearance_m = c;
+            f.min_self_clearance_m = 0.017;
+            f.min_pushable_clearance_m = 1.0;
+            f.nearest_body = 0;
+            f.stop_body = NO_BODY;
+            f.nearest_part = name_to_bytes("gripper");
+            f.safety_mode = 1;
+            f.robot_mode = 7;
+            f.n_bodies = 1;
+            f.bodies[0].kind = TruthBodyKind::Obstacle as u32;
+            f.bodies[0].name = name_to_bytes("ball0");
+            f.bodies[0].quat = [1.0, 0.0, 0.0, 0.0];
+            f.bodies[0].clearance_m = c;
+            if c < 0.0 {
+                f.contact = CONTACT_OBSTACLE;
+            }
+            if k >= 203 {
+                f.safety_mode = 3;
+                f.protective_stops = 1;
+                f.stop_cause = StopCauseCode::Collision as u32;
+                f.stop_body = 0;
+                f.stop_time_ns = 203 * 2_000_000;
+                f.stop_distance_m = -0.0005;
+            }
+            p.publish(&f).unwrap();
+            k += 1;
+        }
+        k
+    });
+    rx.recv_timeout(Duration::from_secs(10)).unwrap();
+    h
+}
+
+#[test]
+fn report_on_a_recording_with_truth_takes_collisions_clearance_and_stops_from_it() {
+    let dir = temp_dir("rtruth");
+    let domain = unique_domain("rtruth");
+    let file = dir.join("t.mcap");
+    let (mut rec, _n) = start_recorder(
+        &dir,
+        &["--domain", &domain, "--out", file.to_str().unwrap()],
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let truth = publish_truth(&domain, stop.clone());
+    let mut publisher = Publisher::start(&domain, Rates::REAL);
+    // Until the truth has passed its contact and stop (step 206 at 500 Hz is 0.41 s), and some more.
+    std::thread::sleep(Duration::from_secs_f64(1.5));
+    stop.store(true, Ordering::SeqCst);
+    let published = truth.join().unwrap();
+    publisher.stop();
+    std::thread::sleep(Duration::from_millis(300));
+    rec.signal(libc::SIGTERM);
+    assert!(rec.wait(Duration::from_secs(20)).success());
+    let s = report(&file, &dir.join("out"));
+    let t = &s["truth"];
+    assert_eq!(s["recorder"]["dropped/urcem/truth"], "0");
+    assert_eq!(
+        t["frames"].as_u64().unwrap(),
+        published,
+        "every truth frame"
+    );
+    assert_eq!(t["steps_missed"], 0);
+    assert_eq!(t["min_clearance_m"], -0.003);
+    assert_eq!(t["min_clearance_part"], "gripper");
+    assert_eq!(t["min_clearance_body"], "ball0");
+    assert_eq!(t["min_self_clearance_m"], 0.017);
+    assert_eq!(t["collisions"], 1, "one entry into contact");
+    assert_eq!(t["contact_frames"], 7);
+    assert_eq!(
+        s["collisions"], 1,
+        "the report's collisions are the truth's"
+    );
+    let stops = t["protective_stops"].as_array().unwrap();
+    assert_eq!(stops.len(), 1);
+    assert_eq!(stops[0]["cause"], "collision");
+    assert_eq!(stops[0]["body"], "ball0");
+    assert_eq!(stops[0]["part"], "gripper");
+    assert_eq!(stops[0]["distance_m"], -0.0005);
+    // The planner's figures stay what they are, apart: planned clearance 0.05 − 0.0001·k > 0.
+    assert_eq!(s["planner"]["planned_clearance_below_zero_ticks"], 0);
+    let o = Command::new(urcem_bin())
+        .args(["report", "--no-plots", "--out"])
+        .arg(dir.join("out"))
+        .arg(&file)
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        table.contains("truth     min mesh clearance -0.0030 m (gripper to 'ball0'"),
+        "{table}"
+    );
+    assert!(
+        table.contains("protective stop ") && table.contains("collision of gripper with 'ball0'"),
+        "{table}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

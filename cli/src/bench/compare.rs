@@ -16,15 +16,17 @@ use anyhow::Context;
 use episode::EpisodeSummary;
 use planner::Method;
 use plotters::prelude::*;
+
+use crate::report::{Area, legend, plotting, png};
 use serde::Serialize;
 
 use super::planner::{method_color, thesis_gpu_ms};
 use super::stats::percentile;
 
-/// The thesis' four scenarios (DESIGN §10) and `reaction`.
+/// The thesis' four scenarios (collision avoidance, offline wall, moving obstacle, push) and `reaction`.
 const DEFAULT_SCENES: &str = "collision_avoidance,offline_wall,moving_obstacle,push,reaction";
 
-/// The thesis' collision_avoidance goal times (s, each from the previous goal), DESIGN §10.
+/// The thesis' collision_avoidance goal times (s, each from the previous goal), as the thesis reports them.
 const THESIS_COLLISION_AVOIDANCE_S: [f64; 5] = [5.0, 7.0, 16.0, 23.0, 17.0];
 
 /// Planner parameters a grid may vary.
@@ -304,8 +306,12 @@ fn summarise(done: &[Done], scenes: &BTreeMap<String, sim_backend::world::Scene>
         .collect()
 }
 
-fn print_table(cells: &[Cell]) {
-    eprintln!(
+/// The result table (per cell, then each goal's times), as printed.
+fn table(cells: &[Cell]) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
         "{:<20} {:<6} {:<18} {:>6} {:>22} {:>10} {:>10} {:>5} {:>6} {:>9} {:>9} {:>7}",
         "scene",
         "method",
@@ -321,7 +327,8 @@ fn print_table(cells: &[Cell]) {
         "thesis"
     );
     for c in cells {
-        eprintln!(
+        let _ = writeln!(
+            s,
             "{:<20} {:<6} {:<18} {:>6} {:>22} {:>10.4} {:>10.4} {:>5} {:>6} {:>6.2} ms {:>6.2} ms {:>7}",
             c.scene,
             c.method,
@@ -337,7 +344,8 @@ fn print_table(cells: &[Cell]) {
             c.thesis_gpu_ms.map_or("".into(), |v| format!("{v} ms")),
         );
     }
-    eprintln!(
+    let _ = writeln!(
+        s,
         "time to each goal (s from the previous goal: median [IQR], episodes that reached it):"
     );
     let mut thesis_shown = false;
@@ -348,7 +356,8 @@ fn print_table(cells: &[Cell]) {
             .enumerate()
             .map(|(k, (m, n))| format!("{}: {} ({n})", k + 1, fmt_miqr(*m)))
             .collect();
-        eprintln!(
+        let _ = writeln!(
+            s,
             "  {:<20} {:<6} {:<18} {}",
             c.scene,
             c.method,
@@ -357,7 +366,8 @@ fn print_table(cells: &[Cell]) {
         );
         if c.scene == "collision_avoidance" && !thesis_shown {
             thesis_shown = true;
-            eprintln!(
+            let _ = writeln!(
+                s,
                 "  {:<20} {:<6} {:<18} {}",
                 "collision_avoidance",
                 "thesis",
@@ -371,6 +381,7 @@ fn print_table(cells: &[Cell]) {
             );
         }
     }
+    s
 }
 
 /// The median over seeds of the best cost at times `0, dt, 2dt, ...` (each seed's last tick at or before the time),
@@ -411,112 +422,108 @@ fn median_curve(traces: &[&[(f64, f64)]], dt: f64) -> Vec<(f64, f64)> {
 }
 
 fn draw(path: &Path, done: &[Done], scenes: &[String]) -> anyhow::Result<()> {
-    let e = |x: &dyn std::fmt::Display| anyhow::anyhow!("{x}");
     let n = scenes.len().max(1);
     let cols = n.min(3);
     let rows = n.div_ceil(cols);
-    let root = BitMapBackend::new(path, (550 * cols as u32, 420 * rows as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(|x| e(&x))?;
-    let panels = root.split_evenly((rows, cols));
-    for (area, scene) in panels.iter().zip(scenes) {
-        let mine: Vec<&Done> = done.iter().filter(|d| &d.row.scene == scene).collect();
-        let offline = mine.iter().any(|d| d.offline);
-        let mut cells: Vec<(String, BTreeMap<String, usize>)> = Vec::new();
-        for d in &mine {
-            let k = (d.row.method.clone(), d.row.overrides.clone());
-            if !cells.contains(&k) {
-                cells.push(k);
-            }
-        }
-        let dt = if offline { 1.0 } else { 0.1 };
-        let curves: Vec<Curve> = cells
-            .iter()
-            .map(|(m, o)| {
-                let traces: Vec<&[(f64, f64)]> = mine
+    png(
+        path,
+        (550 * cols as u32, 420 * rows as u32),
+        |root: &Area<'_>| {
+            let panels = root.split_evenly((rows, cols));
+            for (area, scene) in panels.iter().zip(scenes) {
+                let mine: Vec<&Done> = done.iter().filter(|d| &d.row.scene == scene).collect();
+                let offline = mine.iter().any(|d| d.offline);
+                let mut cells: Vec<(String, BTreeMap<String, usize>)> = Vec::new();
+                for d in &mine {
+                    let k = (d.row.method.clone(), d.row.overrides.clone());
+                    if !cells.contains(&k) {
+                        cells.push(k);
+                    }
+                }
+                let dt = if offline { 1.0 } else { 0.1 };
+                let curves: Vec<Curve> = cells
                     .iter()
-                    .filter(|d| &d.row.method == m && &d.row.overrides == o)
-                    .map(|d| d.cost.as_slice())
+                    .map(|(m, o)| {
+                        let traces: Vec<&[(f64, f64)]> = mine
+                            .iter()
+                            .filter(|d| &d.row.method == m && &d.row.overrides == o)
+                            .map(|d| d.cost.as_slice())
+                            .collect();
+                        let label = if o.is_empty() {
+                            m.clone()
+                        } else {
+                            format!("{m} {}", overrides_label(o))
+                        };
+                        (
+                            label,
+                            m.parse().unwrap_or_default(),
+                            median_curve(&traces, dt),
+                        )
+                    })
                     .collect();
-                let label = if o.is_empty() {
-                    m.clone()
-                } else {
-                    format!("{m} {}", overrides_label(o))
-                };
-                (
-                    label,
-                    m.parse().unwrap_or_default(),
-                    median_curve(&traces, dt),
-                )
-            })
-            .collect();
-        let pts = curves.iter().flat_map(|c| c.2.iter());
-        let (mut ymin, mut ymax, mut xmax) = (f64::INFINITY, 0.0_f64, 1.0_f64);
-        for &(x, y) in pts {
-            if y > 0.0 && y.is_finite() {
-                ymin = ymin.min(y);
-                ymax = ymax.max(y);
+                let pts = curves.iter().flat_map(|c| c.2.iter());
+                let (mut ymin, mut ymax, mut xmax) = (f64::INFINITY, 0.0_f64, 1.0_f64);
+                for &(x, y) in pts {
+                    if y > 0.0 && y.is_finite() {
+                        ymin = ymin.min(y);
+                        ymax = ymax.max(y);
+                    }
+                    xmax = xmax.max(x);
+                }
+                if !ymin.is_finite() {
+                    (ymin, ymax) = (1e-3, 1.0);
+                }
+                // Whole decades, so the log axis always has labelled ticks.
+                let (ylo, yhi) = (
+                    10f64.powf(ymin.log10().floor()),
+                    10f64.powf(ymax.log10().ceil()).max(ymin * 10.0),
+                );
+                let mut chart = ChartBuilder::on(area)
+                    .caption(
+                        format!(
+                            "{scene}: best cost (median of seeds) vs {}",
+                            if offline { "iteration" } else { "time" }
+                        ),
+                        ("sans-serif", 17),
+                    )
+                    .margin(10)
+                    .x_label_area_size(35)
+                    .y_label_area_size(60)
+                    .build_cartesian_2d(0.0..xmax, (ylo..yhi).log_scale())
+                    .map_err(plotting)?;
+                chart
+                    .configure_mesh()
+                    .x_desc(if offline {
+                        "iteration of the offline plan"
+                    } else {
+                        "simulated s"
+                    })
+                    .y_desc("best cost")
+                    .draw()
+                    .map_err(plotting)?;
+                let mut shade: BTreeMap<String, usize> = BTreeMap::new();
+                for (label, m, curve) in &curves {
+                    let k = shade.entry(m.name().into()).or_default();
+                    let base = method_color(*m);
+                    let c = base.mix(1.0 - 0.25 * (*k % 3) as f64);
+                    *k += 1;
+                    let style = ShapeStyle::from(c).stroke_width(2);
+                    chart
+                        .draw_series(LineSeries::new(
+                            curve.iter().map(|&(x, y)| {
+                                (x, if y.is_nan() { yhi } else { y.clamp(ylo, yhi) })
+                            }),
+                            style,
+                        ))
+                        .map_err(plotting)?
+                        .label(label.clone())
+                        .legend(move |(a, b)| PathElement::new(vec![(a, b), (a + 20, b)], style));
+                }
+                legend(&mut chart, SeriesLabelPosition::UpperRight)?;
             }
-            xmax = xmax.max(x);
-        }
-        if !ymin.is_finite() {
-            (ymin, ymax) = (1e-3, 1.0);
-        }
-        // Whole decades, so the log axis always has labelled ticks.
-        let (ylo, yhi) = (
-            10f64.powf(ymin.log10().floor()),
-            10f64.powf(ymax.log10().ceil()).max(ymin * 10.0),
-        );
-        let mut chart = ChartBuilder::on(area)
-            .caption(
-                format!(
-                    "{scene}: best cost (median of seeds) vs {}",
-                    if offline { "iteration" } else { "time" }
-                ),
-                ("sans-serif", 17),
-            )
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..xmax, (ylo..yhi).log_scale())
-            .map_err(|x| e(&x))?;
-        chart
-            .configure_mesh()
-            .x_desc(if offline {
-                "iteration of the offline plan"
-            } else {
-                "simulated s"
-            })
-            .y_desc("best cost")
-            .draw()
-            .map_err(|x| e(&x))?;
-        let mut shade: BTreeMap<String, usize> = BTreeMap::new();
-        for (label, m, curve) in &curves {
-            let k = shade.entry(m.name().into()).or_default();
-            let base = method_color(*m);
-            let c = base.mix(1.0 - 0.25 * (*k % 3) as f64);
-            *k += 1;
-            let style = ShapeStyle::from(c).stroke_width(2);
-            chart
-                .draw_series(LineSeries::new(
-                    curve
-                        .iter()
-                        .map(|&(x, y)| (x, if y.is_nan() { yhi } else { y.clamp(ylo, yhi) })),
-                    style,
-                ))
-                .map_err(|x| e(&x))?
-                .label(label.clone())
-                .legend(move |(a, b)| PathElement::new(vec![(a, b), (a + 20, b)], style));
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|x| e(&x))?;
-    }
-    root.present().map_err(|x| e(&x))?;
-    Ok(())
+            Ok(())
+        },
+    )
 }
 
 /// Runs `urcem bench compare`.
@@ -627,12 +634,18 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     }
     let summary = summarise(&done, &scenes);
     let load_after = super::episode::load_average();
-    eprintln!(
+    // The result on stdout (the progress above on stderr), or on stderr beside `--json`'s object on stdout.
+    let result = format!(
         "{} episodes in {elapsed:.0} s wall ({jobs_n} at a time, {cpus} CPUs; load average {load_before} before, \
-         {load_after} after); planner tick times are wall clock on one rollout thread:",
-        done.len()
+         {load_after} after); planner tick times are wall clock on one rollout thread:\n{}",
+        done.len(),
+        table(&summary)
     );
-    print_table(&summary);
+    if args.json {
+        eprint!("{result}");
+    } else {
+        print!("{result}");
+    }
     let out = args
         .out
         .clone()
@@ -644,7 +657,12 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         .with_context(|| format!("writing {}", json.display()))?;
     let png = out.join("compare.png");
     draw(&png, &done, &args.scenes).with_context(|| format!("drawing {}", png.display()))?;
-    eprintln!("wrote {} and {}", json.display(), png.display());
+    let wrote = format!("wrote {} and {}", json.display(), png.display());
+    if args.json {
+        eprintln!("{wrote}");
+    } else {
+        println!("{wrote}");
+    }
     if args.json {
         println!(
             "{}",

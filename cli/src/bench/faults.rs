@@ -9,6 +9,26 @@
 //! - that it stays at rest while nothing acknowledged (1.5 s once the cause is gone),
 //! - that `urcem ack` (the real command) resumes it,
 //! - that no protective stop other than the injected one happened (collision).
+//!
+//! Each scenario also records its run: urcem-sim publishes its `WorldTruth` in the scenario's iceoryx2 domain and
+//! `urcem record` (started before the servo, as the demo does) writes `<out>/<scenario>/run.mcap`. Afterwards the
+//! file is opened with the reader `urcem report` uses and must tell the story on its own ([`recording`]): read to
+//! its end, the servo's fault state and code in the recorded servo status, the stop in the recorded truth and joint
+//! states, and (for the cases that acknowledge) the recorded `urcem ack` followed by Following. A case whose
+//! recording does not tell it fails.
+//!
+//! The planner is a stand-in (a constant-velocity segment source), not urcem-planner: the servo's faults do not
+//! depend on what plans, and a known speed gives known stopping distances. `planner_sigstop` therefore stops the
+//! stand-in, which shows what the servo does with a planner that stops publishing, not urcem-planner's own
+//! behaviour under SIGSTOP.
+
+/// The true joint-0 speed at which a case counts the arm as moving again after the ack, rad/s: twice the speed at
+/// which the recording's check does ([`recording::MOVING`]). The recording reads the truth from another stream
+/// (urcem-sim's WorldTruth) that can run a few frames behind the one the case watches, so the case stops it only
+/// once the arm is clearly past the recording's threshold.
+const RESUMED_SPEED: f64 = 2.0 * recording::MOVING;
+
+mod recording;
 
 use std::io::{BufRead, BufReader, Write};
 use std::net::{IpAddr, TcpStream};
@@ -24,6 +44,7 @@ use shm_types::ipc::{Domain, Node, Subscriber};
 use shm_types::{DOF, Fault, ServoState, ServoStatus};
 
 use crate::demo::procs::{self, Proc};
+use recording::{Expect, RecordingCheck, Resume, ServoStory};
 
 /// UR's safety_mode code of a protective stop (`drivers::rtde::codes`).
 const PROTECTIVE_STOP: i32 = drivers::rtde::codes::SafetyModeCode::ProtectiveStop as i32;
@@ -130,6 +151,27 @@ impl Scenario {
             Scenario::StopPlanner => &[],
         }
     }
+
+    /// What the scenario's recording must tell, for an injection at `t_inj_ns` (and, for the planner, its
+    /// continuation at `t_cont_ns`).
+    fn story(self, t_inj_ns: u64, t_cont_ns: u64) -> Expect {
+        Expect {
+            t_inj_ns,
+            moving: self != Scenario::MissingActualQ,
+            servo: match self {
+                Scenario::MissingActualQ => ServoStory::Blocking(Fault::MissingRobotOutput),
+                Scenario::KillServo => ServoStory::Restarted,
+                Scenario::StopPlanner => ServoStory::NoFault,
+                _ => ServoStory::Fault(self.expected()),
+            },
+            protective_stop: self == Scenario::ProtectiveStop,
+            resume: if self == Scenario::StopPlanner {
+                Resume::Continue(t_cont_ns)
+            } else {
+                Resume::Ack
+            },
+        }
+    }
 }
 
 /// One scenario's outcome.
@@ -160,6 +202,8 @@ pub struct Row {
     pub resumed_on_ack: Option<bool>,
     /// Moved again after the cause was gone.
     pub resumed: bool,
+    /// What the scenario's recording tells (None: the scenario ended before it was checked).
+    pub recording: Option<RecordingCheck>,
     /// Every check of the scenario held.
     pub ok: bool,
     /// What went wrong, if anything.
@@ -251,6 +295,7 @@ fn failed_row(sc: Scenario, why: String) -> Row {
         collision: false,
         resumed_on_ack: None,
         resumed: false,
+        recording: None,
         ok: false,
         failure: Some(why),
     }
@@ -266,12 +311,12 @@ fn print_table(r: &Report, out: &Path) {
         r.speed_rad_s, r.stop_accel_rad_s2, r.load
     );
     println!(
-        "| fault | servo fault | detection ms | stop ms | stop rad | limit rad | held until ack | collision | resumed on ack | ok |"
+        "| fault | servo fault | detection ms | stop ms | stop rad | limit rad | held until ack | collision | resumed on ack | recording | ok |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for row in &r.rows {
         println!(
-            "| {} | {} | {} | {} | {} | {:.3} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {:.3} | {} | {} | {} | {} | {} |",
             row.fault,
             row.servo_fault,
             ms(row.detection_ms),
@@ -284,19 +329,28 @@ fn print_table(r: &Report, out: &Path) {
                 Some(b) => yn(b).to_string(),
                 None => format!("n/a (resumed: {})", yn(row.resumed)),
             },
+            row.recording
+                .as_ref()
+                .map_or("not checked".to_string(), RecordingCheck::cell),
             if row.ok { "ok" } else { "FAILED" },
         );
     }
     for row in r.rows.iter().filter(|r| !r.ok) {
         println!("{}: {}", row.fault, row.failure.as_deref().unwrap_or("?"));
     }
-    println!("logs: {}", out.display());
+    println!("what each recording tells (ms from the injection):");
+    for row in &r.rows {
+        if let Some(c) = &row.recording {
+            println!("  {}: {}", row.fault, c.story);
+        }
+    }
+    println!("logs and recordings (<fault>/run.mcap): {}", out.display());
 }
 
 /// The planner stand-in process: publishes plans until SIGTERM/SIGINT.
 fn segment_source(domain: &str) -> anyhow::Result<u8> {
     let stop = shm_types::signals::StopFlag::install()?;
-    let _source = rt_loop::bench::SegmentSource::start_with(domain, 5, joint0_ramp)
+    let _source = test_support::segments::SegmentSource::start_with(domain, 5, joint0_ramp)
         .map_err(anyhow::Error::msg)?;
     while !stop.is_set() {
         std::thread::sleep(Duration::from_millis(20));
@@ -476,8 +530,11 @@ struct Rig {
     domain: String,
     log_dir: PathBuf,
     config: PathBuf,
-    _sim: rt_loop::bench::Sim,
+    _sim: test_support::sim::Sim,
     truth: TruthPoller,
+    /// `urcem record` of the scenario's domain, until [`Rig::finish_recording`].
+    recorder: Option<Proc>,
+    recording: PathBuf,
     servo: Option<Proc>,
     servo_starts: u32,
     source: Option<Proc>,
@@ -486,41 +543,29 @@ struct Rig {
     last: ServoStatus,
 }
 
-fn servo_config(ip: IpAddr, domain: &str) -> String {
-    format!(
-        r#"# urcem bench faults: the servo against urcem-sim at {ip}
-[robot]
-host = "{ip}"
-register_base = 24
-rtde_frequency_hz = 500.0
-connect_timeout_ms = 1000
-state_timeout_ms = 50
-reconnect_interval_ms = 200
-playing_timeout_ms = 3000
-protective_stop_unlock_delay_ms = 700
-
-[servo]
-rate_hz = 125.0
-command_acceleration = {STOP_ACCEL}
-
-[limits]
-v_max = [1.0, 1.0, 1.0, 1.2, 1.2, 1.2]
-a_max = [2.0, 2.0, 2.0, 2.5, 2.5, 2.5]
-j_max = [40.0, 40.0, 40.0, 60.0, 60.0, 60.0]
-q_min = [-6.2, -6.2, -3.1, -6.2, -6.2, -6.2]
-q_max = [6.2, 6.2, 3.1, 6.2, 6.2, 6.2]
-
-[safety]
-auto_resume = false
-ack_at_start = true
-
-[ipc]
-domain = "{domain}"
-
-[realtime]
-fifo_priority = 0
-"#
-    )
+/// The servo config of the suite: the servo bench's ([`test_support::sim::servo_config_toml`]) with the
+/// protective-stop unlock delay shortened to 700 ms, the braking acceleration the stop limits are computed with, and
+/// the operator's acknowledgement required at start and after every fault.
+fn servo_config(ip: IpAddr, domain: &str) -> anyhow::Result<String> {
+    fn set(t: &mut toml::Table, section: &str, key: &str, v: impl Into<toml::Value>) {
+        if let Some(sec) = t
+            .entry(section)
+            .or_insert_with(|| toml::Table::new().into())
+            .as_table_mut()
+        {
+            sec.insert(key.into(), v.into());
+        }
+    }
+    let base = test_support::sim::servo_config_toml(&ip.to_string(), domain, 0, None);
+    let mut t: toml::Table = toml::from_str(&base).context("the servo bench's config")?;
+    set(&mut t, "robot", "protective_stop_unlock_delay_ms", 700);
+    set(&mut t, "servo", "command_acceleration", STOP_ACCEL);
+    set(&mut t, "safety", "auto_resume", false);
+    set(&mut t, "safety", "ack_at_start", true);
+    Ok(format!(
+        "# urcem bench faults: the servo against urcem-sim at {ip}\n{}",
+        toml::to_string(&t)?
+    ))
 }
 
 impl Rig {
@@ -532,10 +577,10 @@ impl Rig {
         let log_dir = out.join(sc.name());
         std::fs::create_dir_all(&log_dir)?;
         let config = log_dir.join("servo.toml");
-        std::fs::write(&config, servo_config(ip, &domain))?;
+        std::fs::write(&config, servo_config(ip, &domain)?)?;
         let sim_bin = procs::binary("urcem-sim")?;
         let port = FAULT_PORT.to_string();
-        let sim = rt_loop::bench::Sim::start(
+        let sim = test_support::sim::Sim::start(
             &sim_bin,
             ip,
             &[
@@ -544,6 +589,8 @@ impl Rig {
                 "--unlock-delay-s",
                 "0.5",
                 "--no-natnet",
+                "--domain",
+                &domain,
             ],
         )
         .map_err(anyhow::Error::msg)?;
@@ -556,6 +603,28 @@ impl Rig {
             std::thread::sleep(Duration::from_millis(20));
         }
         let truth = TruthPoller::start(ip)?;
+        // The recorder subscribes to every topic before the servo starts (ready over sd_notify, as in the demo):
+        // the recording covers the whole run.
+        let recording = log_dir.join("run.mcap");
+        let exe = std::env::current_exe()?;
+        let rec_args: Vec<String> = [
+            "record",
+            "--out",
+            &recording.display().to_string(),
+            "--domain",
+            &domain,
+            "--no-viz",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let recorder = procs::spawn_ready(
+            "recorder",
+            &exe,
+            &rec_args,
+            &log_dir,
+            Duration::from_secs(10),
+        )?;
         let node = Domain::new(&domain)?.node("urcem-bench-faults")?;
         let status = node.subscriber::<ServoStatus>()?;
         Ok(Self {
@@ -565,6 +634,8 @@ impl Rig {
             config,
             _sim: sim,
             truth,
+            recorder: Some(recorder),
+            recording,
             servo: None,
             servo_starts: 0,
             source: None,
@@ -572,6 +643,23 @@ impl Rig {
             status,
             last: ServoStatus::default(),
         })
+    }
+
+    /// Stops the recorder (SIGTERM: it finalises the file) and checks what the recording tells.
+    fn finish_recording(&mut self, e: &Expect) -> RecordingCheck {
+        let exit = self
+            .recorder
+            .take()
+            .and_then(|mut r| r.stop(Duration::from_secs(10)));
+        let mut c = recording::check(&self.recording, e);
+        if !exit.is_some_and(|s| s.success()) {
+            c.missing.push(format!(
+                "a clean exit of the recorder ({})",
+                exit.map_or("still running".to_string(), |s| s.to_string())
+            ));
+            c.ok = false;
+        }
+        c
     }
 
     fn inject(&self, line: &str) -> anyhow::Result<String> {
@@ -679,6 +767,9 @@ impl Rig {
 
 impl Drop for Rig {
     fn drop(&mut self) {
+        if let Some(r) = self.recorder.as_mut() {
+            r.stop(Duration::from_secs(5));
+        }
         if let Some(s) = self.source.as_mut() {
             procs::signal(s.id(), libc::SIGCONT);
             s.stop(Duration::from_secs(3));
@@ -751,10 +842,10 @@ fn run_scenario(sc: Scenario, k: usize, out: &Path) -> anyhow::Result<Row> {
             s.state == ServoState::Stopped as u32 && s.fault == Fault::Started as u32
         })?;
         let acked = rig.ack()?;
-        let moved = rig.wait_moving(5.0, 0.1).is_some();
+        let moved = rig.wait_moving(5.0, RESUMED_SPEED).is_some();
         row.resumed_on_ack = Some(acked && moved);
         row.resumed = moved;
-        return Ok(finish(row, &rig, problems));
+        return Ok(finish(row, &mut rig, problems, sc.story(t0, 0)));
     }
 
     rig.start_servo()?;
@@ -882,15 +973,16 @@ fn run_scenario(sc: Scenario, k: usize, out: &Path) -> anyhow::Result<Row> {
     if sc == Scenario::StopPlanner {
         // A planner that runs again is followed at once: not a fault, no acknowledgement.
         let p = rig.source.as_mut().context("no planner")?;
+        let t_cont = monotonic_ns();
         procs::signal(p.id(), libc::SIGCONT);
-        row.resumed = rig.wait_moving(5.0, 0.1).is_some();
+        row.resumed = rig.wait_moving(5.0, RESUMED_SPEED).is_some();
         if !row.resumed {
             problems.push("no motion after the planner continued".into());
         }
-        return Ok(finish(row, &rig, problems));
+        return Ok(finish(row, &mut rig, problems, sc.story(t_inj, t_cont)));
     }
     let acked = rig.ack()?;
-    let moved = rig.wait_moving(8.0, 0.1).is_some();
+    let moved = rig.wait_moving(8.0, RESUMED_SPEED).is_some();
     row.resumed_on_ack = Some(acked && moved);
     row.resumed = moved;
     if !(acked && moved) {
@@ -899,10 +991,10 @@ fn run_scenario(sc: Scenario, k: usize, out: &Path) -> anyhow::Result<Row> {
             crate::operator::describe(&rig.last)
         ));
     }
-    Ok(finish(row, &rig, problems))
+    Ok(finish(row, &mut rig, problems, sc.story(t_inj, 0)))
 }
 
-fn finish(mut row: Row, rig: &Rig, mut problems: Vec<String>) -> Row {
+fn finish(mut row: Row, rig: &mut Rig, mut problems: Vec<String>, story: Expect) -> Row {
     if let Some(c) = rig.truth.foreign_protective_stop() {
         row.collision = true;
         problems.push(format!("protective stop in the simulator: {c}"));
@@ -910,6 +1002,15 @@ fn finish(mut row: Row, rig: &Rig, mut problems: Vec<String>) -> Row {
     if row.resumed_on_ack == Some(false) && !problems.iter().any(|p| p.contains("ack")) {
         problems.push("not resumed after the acknowledgement".into());
     }
+    let rec = rig.finish_recording(&story);
+    if !rec.ok {
+        problems.push(format!(
+            "the recording {} does not tell what happened: {}",
+            rec.file,
+            rec.missing.join("; ")
+        ));
+    }
+    row.recording = Some(rec);
     row.ok = problems.is_empty() && row.held && row.within_limit && !row.collision;
     row.failure = (!problems.is_empty()).then(|| problems.join("; "));
     row

@@ -1,10 +1,12 @@
 //! `urcem bench mocap`: NatNet decode throughput and packet-arrival → `MocapFrame`-published latency (the
-//! benchmark itself is `drivers::mocap::bench`, also run by `urcem-mocap bench`).
+//! benchmark itself is in `harness`).
 
 use std::path::PathBuf;
 
 use anyhow::Context;
-use drivers::mocap::bench::{self, BenchConfig};
+mod harness;
+
+use harness::BenchConfig;
 
 /// Arguments of `urcem bench mocap`.
 #[derive(Debug, clap::Args)]
@@ -33,9 +35,9 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let fixture = match &args.fixture {
         Some(path) => std::fs::read(path)
             .with_context(|| format!("reading the NatNet 3.0 fixture {}", path.display()))?,
-        None => drivers::mocap::bench::MOTIVE_V3_FRAME.to_vec(),
+        None => harness::MOTIVE_V3_FRAME.to_vec(),
     };
-    let report = bench::run(&BenchConfig {
+    let report = harness::run(&BenchConfig {
         iterations: args.iterations,
         frames: args.frames,
         rate_hz: args.rate_hz,

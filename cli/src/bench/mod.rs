@@ -7,6 +7,7 @@ mod ipc;
 mod mocap;
 mod planner;
 mod reaction;
+mod reaction_truth;
 mod servo;
 pub mod stats;
 

@@ -9,6 +9,8 @@ use anyhow::Context;
 use planner::bernstein::DOF;
 use planner::{Method, NodeConfig, NodeTick, Overrides, PlannerNode, SegmentKind};
 use plotters::prelude::*;
+
+use crate::report::{Area, legend, plotting, png};
 use shm_types::{JointState, ServoState};
 use sim_backend::world::Scene;
 use std::path::PathBuf;
@@ -333,85 +335,77 @@ fn draw_sweep(
     groups: &[(&str, Vec<Timing>)],
     methods: &[Method],
 ) -> anyhow::Result<()> {
-    let e = |x: &dyn std::fmt::Display| anyhow::anyhow!("{x}");
-    let root = BitMapBackend::new(path, (1500, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|x| e(&x))?;
-    let panels = root.split_evenly((1, groups.len().max(1)));
-    for (area, (name, v)) in panels.iter().zip(groups) {
-        let x = |t: &Timing| match *name {
-            "batch" => t.batch as f64,
-            "steps" => t.steps as f64,
-            _ => t.iterations as f64,
-        };
-        let xmax = v.iter().map(x).fold(1.0, f64::max) * 1.05;
-        let ymax = v
-            .iter()
-            .map(|t| t.p99_ms.max(t.thesis_gpu_ms.unwrap_or(0.0)))
-            .fold(0.1, f64::max)
-            * 1.1;
-        let mut chart = ChartBuilder::on(area)
-            .caption(format!("tick time vs {name}"), ("sans-serif", 20))
-            .margin(10)
-            .x_label_area_size(35)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..xmax, 0.0..ymax)
-            .map_err(|x| e(&x))?;
-        chart
-            .configure_mesh()
-            .x_desc(*name)
-            .y_desc("ms")
-            .draw()
-            .map_err(|x| e(&x))?;
-        for &m in methods {
-            let c = method_color(m);
-            let pts: Vec<&Timing> = v.iter().filter(|t| t.method == m).collect();
+    png(path, (1500, 500), |root: &Area<'_>| {
+        let panels = root.split_evenly((1, groups.len().max(1)));
+        for (area, (name, v)) in panels.iter().zip(groups) {
+            let x = |t: &Timing| match *name {
+                "batch" => t.batch as f64,
+                "steps" => t.steps as f64,
+                _ => t.iterations as f64,
+            };
+            let xmax = v.iter().map(x).fold(1.0, f64::max) * 1.05;
+            let ymax = v
+                .iter()
+                .map(|t| t.p99_ms.max(t.thesis_gpu_ms.unwrap_or(0.0)))
+                .fold(0.1, f64::max)
+                * 1.1;
+            let mut chart = ChartBuilder::on(area)
+                .caption(format!("tick time vs {name}"), ("sans-serif", 20))
+                .margin(10)
+                .x_label_area_size(35)
+                .y_label_area_size(60)
+                .build_cartesian_2d(0.0..xmax, 0.0..ymax)
+                .map_err(plotting)?;
             chart
-                .draw_series(LineSeries::new(
-                    pts.iter().map(|t| (x(t), t.median_ms)),
-                    c.stroke_width(2),
-                ))
-                .map_err(|x| e(&x))?
-                .label(format!("{m} median"))
-                .legend(move |(a, b)| {
-                    PathElement::new(vec![(a, b), (a + 20, b)], c.stroke_width(2))
-                });
-            chart
-                .draw_series(DashedLineSeries::new(
-                    pts.iter().map(|t| (x(t), t.p99_ms)),
-                    6,
-                    4,
-                    c.into(),
-                ))
-                .map_err(|x| e(&x))?
-                .label(format!("{m} p99"))
-                .legend(move |(a, b)| PathElement::new(vec![(a, b), (a + 20, b)], c));
+                .configure_mesh()
+                .x_desc(*name)
+                .y_desc("ms")
+                .draw()
+                .map_err(plotting)?;
+            for &m in methods {
+                let c = method_color(m);
+                let pts: Vec<&Timing> = v.iter().filter(|t| t.method == m).collect();
+                chart
+                    .draw_series(LineSeries::new(
+                        pts.iter().map(|t| (x(t), t.median_ms)),
+                        c.stroke_width(2),
+                    ))
+                    .map_err(plotting)?
+                    .label(format!("{m} median"))
+                    .legend(move |(a, b)| {
+                        PathElement::new(vec![(a, b), (a + 20, b)], c.stroke_width(2))
+                    });
+                chart
+                    .draw_series(DashedLineSeries::new(
+                        pts.iter().map(|t| (x(t), t.p99_ms)),
+                        6,
+                        4,
+                        c.into(),
+                    ))
+                    .map_err(plotting)?
+                    .label(format!("{m} p99"))
+                    .legend(move |(a, b)| PathElement::new(vec![(a, b), (a + 20, b)], c));
+            }
+            let thesis: Vec<(f64, f64)> = v
+                .iter()
+                .filter(|t| t.method == methods[0])
+                .filter_map(|t| t.thesis_gpu_ms.map(|ms| (x(t), ms)))
+                .collect();
+            if !thesis.is_empty() {
+                chart
+                    .draw_series(
+                        thesis
+                            .iter()
+                            .map(|&p| Cross::new(p, 6, BLACK.stroke_width(2))),
+                    )
+                    .map_err(plotting)?
+                    .label("thesis GPU (CEM)")
+                    .legend(|(a, b)| Cross::new((a + 10, b), 5, BLACK.stroke_width(2)));
+            }
+            legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
         }
-        let thesis: Vec<(f64, f64)> = v
-            .iter()
-            .filter(|t| t.method == methods[0])
-            .filter_map(|t| t.thesis_gpu_ms.map(|ms| (x(t), ms)))
-            .collect();
-        if !thesis.is_empty() {
-            chart
-                .draw_series(
-                    thesis
-                        .iter()
-                        .map(|&p| Cross::new(p, 6, BLACK.stroke_width(2))),
-                )
-                .map_err(|x| e(&x))?
-                .label("thesis GPU (CEM)")
-                .legend(|(a, b)| Cross::new((a + 10, b), 5, BLACK.stroke_width(2)));
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|x| e(&x))?;
-    }
-    root.present().map_err(|x| e(&x))?;
-    Ok(())
+        Ok(())
+    })
 }
 
 #[cfg(test)]

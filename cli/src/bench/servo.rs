@@ -4,6 +4,8 @@
 
 use std::path::PathBuf;
 
+mod harness;
+
 /// Arguments.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -46,7 +48,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     if args.segment_every == 0 {
         anyhow::bail!("--segment-every must be at least 1");
     }
-    let o = rt_loop::bench::BenchOptions {
+    let o = harness::BenchOptions {
         seconds: args.seconds,
         robot: args.robot.clone(),
         fifo: args.fifo,
@@ -57,7 +59,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         domain: format!("bench-servo-{}", std::process::id()),
         segment_every: args.segment_every,
     };
-    let r = rt_loop::bench::run_bench(&o).map_err(anyhow::Error::msg)?;
+    let r = harness::run_bench(&o)?;
     let ok = r.period_err_us[1] <= 500.0 && r.period_err_us[2] <= 2000.0 && r.missed_ticks == 0;
     if args.json {
         let v = serde_json::json!({

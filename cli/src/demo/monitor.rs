@@ -1,6 +1,7 @@
 //! What the demo watches while the processes run: every JointState, status frame, segment and mocap frame, turned
-//! into time series, goal times, clearance (true geometry against the scene and the mocap-reported obstacles),
-//! protective stops and reaction latency.
+//! into time series, goal times and reaction latency, and urcem-sim's truth (`WorldTruth`: mesh clearance,
+//! contact, protective stops, the arm's true pose; see [`super::truth`] and [`super::goals`]), which alone judges
+//! collisions, clearance and goals.
 
 use std::collections::VecDeque;
 
@@ -10,11 +11,10 @@ use shm_types::{JointState, MocapFrame, PlannerStatus, ServoState, ServoStatus, 
 use sim_backend::world::geometry::capsule_shape;
 use sim_backend::world::{Iso, Kinematics, PairKind, Scene, WorldModel};
 
+use super::goals::GoalJudge;
+use super::truth::{TruthFeed, TruthWatch};
 use crate::ops::metrics;
 use planner::prediction::{Prediction, Track};
-
-/// UR's safety_mode code of a protective stop (`drivers::rtde::codes`).
-const PROTECTIVE_STOP: i32 = drivers::rtde::codes::SafetyModeCode::ProtectiveStop as i32;
 
 /// One sample of the run, per JointState.
 #[derive(Debug, Clone, Copy)]
@@ -23,8 +23,6 @@ pub struct Sample {
     pub t: f64,
     /// TCP position, m.
     pub tcp: DVec3,
-    /// True minimum clearance robot–obstacles (m), from measured q and the obstacles' reported poses.
-    pub clearance: f64,
     /// |q − planned q| max over joints (rad), against the segment being followed.
     pub tracking_err: f64,
     /// Planner's best cost at that time.
@@ -41,6 +39,9 @@ pub struct Monitor {
     servo: Subscriber<ServoStatus>,
     mocap: Subscriber<MocapFrame>,
     segments: Subscriber<VelocitySegment>,
+    truth_feed: TruthFeed,
+    /// What urcem-sim's truth said: the run's collisions, mesh clearance and protective stops.
+    pub truth: TruthWatch,
     t0_ns: u64,
     world: WorldModel,
     scene: Scene,
@@ -54,8 +55,8 @@ pub struct Monitor {
     recent_segments: VecDeque<VelocitySegment>,
     /// Per-JointState samples.
     pub samples: Vec<Sample>,
-    /// Goals reached, in order.
-    pub goals: Vec<GoalEvent>,
+    /// The goals: reached as the truth's true arm reached them, and what the planner claimed.
+    pub goals: GoalJudge,
     /// Planner tick durations, ms.
     pub planner_tick_ms: Vec<f64>,
     /// Servo period errors, µs.
@@ -64,12 +65,11 @@ pub struct Monitor {
     pub reaction_ms: Vec<f64>,
     /// Per reaction: ms from the intruding mocap frame to the first command from a plan that had seen it.
     pub replan_ms: Vec<f64>,
-    /// Protective stops seen (safety_mode transitions to 3).
-    pub protective_stops: u32,
-    /// JointStates with true clearance < 0.
-    pub collision_samples: u32,
-    /// Collisions: transitions into clearance < 0.
-    pub collisions: u32,
+    /// Lowest clearance along the planner's best plan (its capsules against the obstacles it believes in), m:
+    /// what was planned, not what happened.
+    pub planned_min_clearance_m: f64,
+    /// Per reaction: (stamp of the intruding mocap frame, stamp of the reacting command's JointState), ns.
+    pub reaction_at_ns: Vec<(u64, u64)>,
     /// Largest commanded acceleration |qdd_cmd| seen, rad/s².
     pub max_cmd_accel: f64,
     /// Largest commanded velocity |qd_cmd| seen, rad/s.
@@ -97,8 +97,6 @@ pub struct Monitor {
     pub pushable_trail: Vec<(f64, f64, f64)>,
     /// Moving-obstacle trail for the plot (x, y).
     pub obstacle_trail: Vec<(f64, f64)>,
-    last_safety: i32,
-    in_collision: bool,
     /// A mocap frame put an obstacle into the plan being followed at this time (ns), waiting for the reaction.
     pending_reaction: Option<u64>,
     /// Per tracked obstacle: its body has been seen valid at least once (until all have, the planner holds the
@@ -119,8 +117,8 @@ impl std::fmt::Debug for Monitor {
 }
 
 impl Monitor {
-    /// Subscribes to every topic of the demo's domain.
-    pub fn new(node: &Node, scene: &Scene, t0_ns: u64) -> anyhow::Result<Self> {
+    /// Subscribes to every topic of the demo's domain (`node` is in `domain`; the truth has a thread of its own).
+    pub fn new(node: &Node, domain: &str, scene: &Scene, t0_ns: u64) -> anyhow::Result<Self> {
         let tracked: Vec<(usize, String)> = scene
             .obstacles
             .iter()
@@ -134,6 +132,8 @@ impl Monitor {
             servo: node.subscriber_with_buffer(64)?,
             mocap: node.subscriber_with_buffer(16)?,
             segments: node.subscriber_with_buffer(32)?,
+            truth_feed: TruthFeed::start(domain)?,
+            truth: TruthWatch::new(t0_ns),
             t0_ns,
             world: WorldModel::new(scene),
             obstacle_pose: scene.obstacles.iter().map(|o| o.pose).collect(),
@@ -143,17 +143,16 @@ impl Monitor {
             tracked,
             recent_segments: VecDeque::with_capacity(64),
             samples: Vec::new(),
-            goals: Vec::new(),
+            goals: GoalJudge::new(scene, t0_ns),
             planner_tick_ms: Vec::new(),
             servo_period_err_us: Vec::new(),
             reaction_ms: Vec::new(),
             replan_ms: Vec::new(),
-            protective_stops: 0,
+            planned_min_clearance_m: f64::INFINITY,
+            reaction_at_ns: Vec::new(),
             max_cmd_accel: 0.0,
             max_cmd_vel: 0.0,
             cmd_speed: Vec::new(),
-            collision_samples: 0,
-            collisions: 0,
             last_planner: None,
             mocap_stops: Vec::new(),
             planner_restarts: Vec::new(),
@@ -162,8 +161,6 @@ impl Monitor {
             pushable_pos: vec![None; scene.pushables.len()],
             pushable_trail: Vec::new(),
             obstacle_trail: Vec::new(),
-            last_safety: 1,
-            in_collision: false,
             pending_reaction: None,
             reaction_armed: true,
             intruded_plan: None,
@@ -178,6 +175,10 @@ impl Monitor {
 
     /// Takes everything that arrived since the last call.
     pub fn poll(&mut self) -> anyhow::Result<()> {
+        for t in self.truth_feed.take() {
+            self.truth.on_frame(&t);
+            self.goals.on_truth(&t);
+        }
         while let Some(seg) = self.segments.next_frame()? {
             if self.recent_segments.len() == 64 {
                 self.recent_segments.pop_front();
@@ -189,6 +190,7 @@ impl Monitor {
         }
         while let Some(p) = self.planner.next_frame()? {
             self.planner_tick_ms.push(p.tick_ns as f64 * 1e-6);
+            self.planned_min_clearance_m = self.planned_min_clearance_m.min(p.min_clearance_m);
             let reached_before = self.last_planner.map_or(0, |l| l.goals_reached);
             // A restarted planner counts from zero again: a goal index already reached is not reached twice.
             let reached_before = if p.goals_reached < reached_before {
@@ -196,13 +198,9 @@ impl Monitor {
             } else {
                 reached_before
             };
+            // The planner's word is a claim, checked against the truth (`GoalJudge::false_claim`).
             for k in reached_before..p.goals_reached {
-                if !self.goals.iter().any(|g| g.index == k) {
-                    self.goals.push(GoalEvent {
-                        index: k,
-                        t: self.secs(p.header.stamp_ns),
-                    });
-                }
+                self.goals.on_claim(k, self.secs(p.header.stamp_ns));
             }
             if self.seen_tracked.iter().all(|s| *s) {
                 self.invalid_obstacles_max = self.invalid_obstacles_max.max(p.invalid_obstacles);
@@ -247,15 +245,12 @@ impl Monitor {
         // Hovering at the edge of the safety distance (the obstacle sitting next to the arm, the plans grazing it)
         // starts none: a measurement needs the followed plan to have been clearly out of the obstacle's way
         // (REARM_M beyond the safety distance) since the last one.
-        let padding = self.scene.collision.padding;
         let plan = if self.tracked.is_empty() || self.pending_reaction.is_some() {
             None
         } else {
             self.current_plan()
         };
-        let was_in_path = plan
-            .as_ref()
-            .is_some_and(|seg| self.plan_within(seg, padding));
+        let was_in_path = plan.as_ref().is_some_and(|seg| self.plan_within(seg, 0.0));
         for b in m.bodies() {
             if !b.is_valid() {
                 continue;
@@ -283,11 +278,11 @@ impl Monitor {
             }
         }
         if let Some(seg) = plan {
-            if self.reaction_armed && !was_in_path && self.plan_within(&seg, padding) {
+            if self.reaction_armed && !was_in_path && self.plan_within(&seg, 0.0) {
                 self.pending_reaction = Some(m.header.stamp_ns);
                 self.intruded_plan = Some(Box::new(seg));
                 self.reaction_armed = false;
-            } else if !self.reaction_armed && !self.plan_within(&seg, padding + REARM_M) {
+            } else if !self.reaction_armed && !self.plan_within(&seg, REARM_M) {
                 self.reaction_armed = true;
             }
         }
@@ -303,34 +298,34 @@ impl Monitor {
             .copied()
     }
 
-    /// Whether the robot along `seg`'s planned positions comes within the scene's safety distance
-    /// (`collision.padding`) of a tracked obstacle, the obstacle moving on at its estimated velocity: the planned
-    /// position at time t is checked against where the obstacle will be at t.
+    /// Whether the robot along `seg`'s planned positions comes within the distance plans keep from a tracked
+    /// obstacle (`CollisionConfig::keep_out`: `safety_distance` plus `padding`), the obstacle moving on at its
+    /// estimated velocity: the planned position at time t is checked against where the obstacle will be at t.
     fn plan_hits_tracked(&self, seg: &VelocitySegment) -> bool {
-        self.plan_within(seg, self.scene.collision.padding)
+        self.plan_within(seg, 0.0)
     }
 
-    /// Whether the robot along `seg`'s planned positions comes within `padding` of a tracked obstacle moving on
-    /// at its estimated velocity.
-    fn plan_within(&self, seg: &VelocitySegment, padding: f64) -> bool {
-        let robot = self.world.robot();
-        (0..seg.n as usize).step_by(2).any(|k| {
-            let t_k = seg.t0_ns + k as u64 * seg.dt_ns;
-            let kin = robot.fk(&seg.q[k]);
-            self.world.pairs().iter().any(|p| match p.kind {
-                PairKind::RobotObstacle { capsule, obstacle } if self.is_tracked(obstacle) => {
-                    let o = &self.scene.obstacles[obstacle];
-                    let track = &self.obstacle_motion[obstacle];
-                    let mut pose = self.obstacle_pose[obstacle];
-                    if let Some((t_m, _)) = track.last() {
-                        let v = track.predicted(&self.prediction);
-                        pose.pos += v * (t_k.saturating_sub(t_m) as f64 * 1e-9);
-                    }
-                    capsule_shape(&kin.capsules[capsule], &o.shape, &pose) < padding
+    /// Whether the robot along `seg`'s planned positions comes within the keep-out of a tracked obstacle plus
+    /// `extra` (m), the obstacle moving on from its mocap pose at its estimated velocity ([`plan_within`]).
+    fn plan_within(&self, seg: &VelocitySegment, extra: f64) -> bool {
+        let obstacles: Vec<MovingObstacle> = self
+            .tracked
+            .iter()
+            .map(|&(i, _)| {
+                let track = &self.obstacle_motion[i];
+                let (at_ns, vel) = match track.last() {
+                    Some((t_m, _)) => (t_m, track.predicted(&self.prediction)),
+                    None => (u64::MAX, DVec3::ZERO),
+                };
+                MovingObstacle {
+                    index: i,
+                    pose: self.obstacle_pose[i],
+                    at_ns,
+                    vel,
                 }
-                _ => false,
             })
-        })
+            .collect();
+        plan_within(&self.world, &self.scene, seg, &obstacles, 0, extra)
     }
 
     /// Whether the command of `js` moves the robot away from the tracked obstacles, compared with the command of
@@ -350,8 +345,9 @@ impl Monitor {
         clearance(&ahead) > clearance(&before) + 1e-9
     }
 
-    /// True clearance (m) of the robot at `kin` to the obstacles at their measured poses (only the tracked ones
-    /// with `tracked_only`).
+    /// Clearance (m) in the planner's model (capsules) of the robot at `kin` to the obstacles at their
+    /// mocap-reported poses (only the tracked ones with `tracked_only`): for telling the direction of a reaction,
+    /// never for a verdict (the truth's mesh clearance is that).
     fn clearance(&self, kin: &Kinematics, tracked_only: bool) -> f64 {
         self.world
             .pairs()
@@ -382,26 +378,8 @@ impl Monitor {
         if js.servo_state == ServoState::Connect as u32 {
             return;
         }
-        if js.safety_mode == PROTECTIVE_STOP && self.last_safety != PROTECTIVE_STOP {
-            self.protective_stops += 1;
-            tracing::warn!(t = self.secs(js.header.stamp_ns), "protective stop");
-        }
-        self.last_safety = js.safety_mode;
         let robot = self.world.robot();
         let kin = robot.fk(&js.q);
-        let clearance = self.clearance(&kin, false);
-        if clearance < 0.0 {
-            self.collision_samples += 1;
-            if !self.in_collision {
-                self.collisions += 1;
-                tracing::warn!(
-                    t = self.secs(js.header.stamp_ns),
-                    clearance,
-                    "collision (true geometry)"
-                );
-            }
-        }
-        self.in_collision = clearance < 0.0;
         let seg = self
             .recent_segments
             .iter()
@@ -429,6 +407,7 @@ impl Monitor {
             if self.moves_away(js) || !self.plan_hits_tracked(s) {
                 self.intruded_plan = None;
                 self.reaction_ms.push(ms);
+                self.reaction_at_ns.push((t_m, js.header.stamp_ns));
                 self.pending_reaction = None;
             }
         }
@@ -441,25 +420,97 @@ impl Monitor {
         self.samples.push(Sample {
             t: self.secs(js.header.stamp_ns),
             tcp: kin.tcp_position,
-            clearance,
             tracking_err,
             cost,
         });
         self.last_js = Some(*js);
     }
 
-    /// Minimum true clearance so far (m).
-    pub fn min_clearance(&self) -> f64 {
-        self.samples
-            .iter()
-            .map(|s| s.clearance)
-            .fold(f64::INFINITY, f64::min)
-    }
-
     /// Number of joint states seen.
     pub fn joint_states(&self) -> usize {
         self.samples.len()
     }
+}
+
+/// An obstacle as the reaction checks see it: scene obstacle `index` at `pose` at CLOCK_MONOTONIC `at_ns`, moving at
+/// `vel` (m/s).
+#[derive(Debug, Clone, Copy)]
+pub struct MovingObstacle {
+    /// Index in the scene's obstacles.
+    pub index: usize,
+    /// Its pose at `at_ns`.
+    pub pose: Iso,
+    /// When it was there, ns (`u64::MAX`: it stays there).
+    pub at_ns: u64,
+    /// Its velocity, m/s.
+    pub vel: DVec3,
+}
+
+/// Where a plan first comes within the keep-out of a moving obstacle ([`plan_intrusion`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Intrusion {
+    /// Index of the planned position in the segment (`seg.q[k]`, at CLOCK_MONOTONIC `seg.t0_ns + k · seg.dt_ns`).
+    pub k: usize,
+    /// The obstacle's index in the scene's obstacles.
+    pub obstacle: usize,
+    /// Where the obstacle is then: moved on from its pose at its velocity (no earlier than where it was seen).
+    pub pose: Iso,
+}
+
+/// Whether the robot along `seg`'s planned positions (every second one, those not yet behind CLOCK_MONOTONIC
+/// `from_ns`) comes within the distance plans keep from one of `obstacles` (`CollisionConfig::keep_out`:
+/// `safety_distance` plus `padding`) plus `extra` (m), each moving on from its pose at its velocity: the planned
+/// position at time t is checked against where the obstacle will be at t (no earlier than where it was seen).
+/// The one test of a plan against moving obstacles: the demo monitor's on the mocap estimate, `urcem bench
+/// reaction`'s on the truth.
+pub fn plan_within(
+    world: &WorldModel,
+    scene: &Scene,
+    seg: &VelocitySegment,
+    obstacles: &[MovingObstacle],
+    from_ns: u64,
+    extra: f64,
+) -> bool {
+    plan_intrusion(world, scene, seg, obstacles, from_ns, extra).is_some()
+}
+
+/// [`plan_within`]'s test, with where it fails: the first planned position (in time) within the keep-out plus
+/// `extra` of one of `obstacles` (the first of them in `obstacles`' order at that position), or `None`.
+pub fn plan_intrusion(
+    world: &WorldModel,
+    scene: &Scene,
+    seg: &VelocitySegment,
+    obstacles: &[MovingObstacle],
+    from_ns: u64,
+    extra: f64,
+) -> Option<Intrusion> {
+    let robot = world.robot();
+    (0..seg.n as usize).step_by(2).find_map(|k| {
+        let t_k = seg.t0_ns + k as u64 * seg.dt_ns;
+        if t_k + seg.dt_ns < from_ns {
+            return None; // already behind the arm
+        }
+        let kin = robot.fk(&seg.q[k]);
+        obstacles.iter().find_map(|o| {
+            let obs = &scene.obstacles[o.index];
+            let mut at = o.pose;
+            at.pos += o.vel * (t_k.saturating_sub(o.at_ns) as f64 * 1e-9);
+            let hit = world.pairs().iter().any(|p| match p.kind {
+                PairKind::RobotObstacle { capsule, obstacle }
+                    if !p.excluded && obstacle == o.index =>
+                {
+                    capsule_shape(&kin.capsules[capsule], &obs.shape, &at)
+                        < scene.collision.keep_out(obs) + extra
+                }
+                _ => false,
+            });
+            hit.then_some(Intrusion {
+                k,
+                obstacle: o.index,
+                pose: at,
+            })
+        })
+    })
 }
 
 /// The segment's planned positions at CLOCK_MONOTONIC `t_ns`, as the servo samples them (held before its start and

@@ -135,6 +135,58 @@ pub fn spawn_nth(
     log_dir: &Path,
     start: u32,
 ) -> anyhow::Result<Proc> {
+    spawn_with_env(name, bin, args, log_dir, start, &[])
+}
+
+/// Start process `name` and wait until it says it is ready (`READY=1` over `sd_notify(3)`, as systemd would see
+/// it: a `NOTIFY_SOCKET` of our own, abstract, for this child only), at most `timeout`. The recorder sends it once
+/// it has subscribed to every topic, so what follows is recorded from its first frame.
+pub fn spawn_ready(
+    name: &'static str,
+    bin: &Path,
+    args: &[String],
+    log_dir: &Path,
+    timeout: Duration,
+) -> anyhow::Result<Proc> {
+    use std::os::linux::net::SocketAddrExt;
+    let sock_name = format!("urcem-demo-{}-{name}", std::process::id());
+    let addr = std::os::unix::net::SocketAddr::from_abstract_name(sock_name.as_bytes())?;
+    let sock = std::os::unix::net::UnixDatagram::bind_addr(&addr)
+        .with_context(|| format!("binding the notify socket @{sock_name}"))?;
+    sock.set_read_timeout(Some(Duration::from_millis(50)))?;
+    let env = [("NOTIFY_SOCKET", format!("@{sock_name}"))];
+    let mut proc = spawn_with_env(name, bin, args, log_dir, 1, &env)?;
+    let deadline = Instant::now() + timeout;
+    let mut buf = [0u8; 512];
+    while Instant::now() < deadline {
+        if let Ok(n) = sock.recv(&mut buf)
+            && String::from_utf8_lossy(&buf[..n])
+                .lines()
+                .any(|l| l == "READY=1")
+        {
+            return Ok(proc);
+        }
+        if let Some(s) = proc.exited() {
+            bail!(
+                "{name} exited ({s}) before it was ready; see {}",
+                proc.log.display()
+            );
+        }
+    }
+    bail!(
+        "{name} was not ready within {timeout:?}; see {}",
+        proc.log.display()
+    )
+}
+
+fn spawn_with_env(
+    name: &'static str,
+    bin: &Path,
+    args: &[String],
+    log_dir: &Path,
+    start: u32,
+    env: &[(&str, String)],
+) -> anyhow::Result<Proc> {
     let log = log_path(log_dir, name, start);
     let file =
         std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
@@ -150,6 +202,7 @@ pub fn spawn_nth(
             "RUST_LOG",
             std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
         )
+        .envs(env.iter().map(|(k, v)| (k, v)))
         .spawn()
         .with_context(|| format!("starting {}", bin.display()))?;
     tracing::debug!(process = name, pid = child.id(), "started");

@@ -7,19 +7,11 @@ use plotters::prelude::*;
 use serde::Serialize;
 use sim_backend::world::{Scene, Shape};
 
-use super::monitor::Monitor;
+use super::monitor::{GoalEvent, Monitor};
 use crate::bench::stats::Summary;
 
-/// One goal of the scenario.
-#[derive(Debug, Clone, Serialize)]
-pub struct GoalResult {
-    /// Reached within the run.
-    pub reached: bool,
-    /// Seconds from the start of the motion (or the previous goal) to reaching it; null when not reached.
-    pub time_s: Option<f64>,
-    /// Seconds since the start of the motion.
-    pub at_s: Option<f64>,
-}
+/// One goal of the scenario: the episodes' type (the same keys in both summaries).
+pub use episode::summary::GoalResult;
 
 /// The demo's result (`--json`).
 #[derive(Debug, Clone, Serialize)]
@@ -32,12 +24,36 @@ pub struct DemoSummary {
     pub failure: Option<String>,
     /// Goals (or pads) in turn.
     pub goals: Vec<GoalResult>,
-    /// Transitions into true clearance < 0.
+    /// Transitions into contact on the truth's meshes (obstacles or self, signed distance < 0), from urcem-sim's
+    /// `WorldTruth`.
     pub collisions: u32,
-    /// Protective stops of the (simulated) robot.
+    /// Protective stops of the simulated controller (the truth's count); any one fails the run.
     pub protective_stops: u32,
-    /// Minimum true clearance robot–obstacles, m.
+    /// Each protective stop: when, why, which body and part (from the truth).
+    pub protective_stop_causes: Vec<String>,
+    /// Minimum mesh clearance over the run: the truth's (UR's official collision meshes as convex hulls plus the
+    /// tool's shapes, against the scene's true bodies) smallest signed distance to any obstacle, m. The same
+    /// quantity as `urcem episode`'s `min_clearance_m`; null when no truth was received.
     pub min_clearance_m: f64,
+    /// The robot part and the obstacle of `min_clearance_m`.
+    pub min_clearance_part: Option<String>,
+    /// See `min_clearance_part`.
+    pub min_clearance_body: Option<String>,
+    /// Minimum self clearance over the run (the truth's meshes of links without a common joint), m.
+    pub min_self_clearance_m: f64,
+    /// The two parts of `min_self_clearance_m`.
+    pub min_self_clearance_parts: Option<[String; 2]>,
+    /// Minimum clearance to the pushable objects (the truth's), m; pushing touches them by design.
+    pub min_pushable_clearance_m: f64,
+    /// Lowest clearance along the planner's best plans (its capsules against the obstacles it believes in), m: what
+    /// was planned, not what happened.
+    pub planned_min_clearance_m: f64,
+    /// WorldTruth frames the demo received.
+    pub truth_frames: u64,
+    /// Simulator steps no received frame reported (between the first and the last): a minimum may lie in them.
+    pub truth_steps_missed: u64,
+    /// The simulator steps of the first and the last truth frame the verdict covers (null without truth).
+    pub truth_steps: Option<[u64; 2]>,
     /// Planner tick p50, ms.
     pub planner_tick_p50_ms: f64,
     /// Planner tick p99, ms.
@@ -63,6 +79,10 @@ pub struct DemoSummary {
     /// pipeline part of the reaction; for `urcem bench reaction`, not in the JSON).
     #[serde(skip)]
     pub replan_samples_ms: Vec<f64>,
+    /// Per reaction, (stamp of the intruding mocap frame, stamp of the reacting command), CLOCK_MONOTONIC ns (for
+    /// `urcem bench reaction`; not in the JSON).
+    #[serde(skip)]
+    pub reaction_at_ns: Vec<(u64, u64)>,
     /// Most obstacles the planner held as invalid (stale mocap, inflated) in one tick, after every tracked body had
     /// been seen once.
     pub invalid_obstacles_max: u32,
@@ -94,33 +114,19 @@ pub struct DemoSummary {
 }
 
 impl DemoSummary {
-    /// Builds the summary from what the monitor saw.
+    /// Builds the summary from what the monitor saw; `counted` are the goals as the scenario counts them (reached
+    /// by the true arm, [`super::goals::GoalJudge`]), their times from `motion_start` (s on the monitor's clock: the
+    /// servo's first Following state; 0 when it never moved).
     pub fn from_monitor(
         scenario: &str,
         n_goals: usize,
+        counted: &[GoalEvent],
+        motion_start: Option<f64>,
         m: &Monitor,
         duration_s: f64,
         seed: u64,
     ) -> Self {
-        let mut goals = Vec::with_capacity(n_goals);
-        let mut prev = 0.0;
-        for k in 0..n_goals {
-            match m.goals.iter().find(|g| g.index as usize == k) {
-                Some(g) => {
-                    goals.push(GoalResult {
-                        reached: true,
-                        time_s: Some(g.t - prev),
-                        at_s: Some(g.t),
-                    });
-                    prev = g.t;
-                }
-                None => goals.push(GoalResult {
-                    reached: false,
-                    time_s: None,
-                    at_s: None,
-                }),
-            }
-        }
+        let goals = episode::summary::goal_results(n_goals, counted, motion_start.unwrap_or(0.0));
         let tick = Summary::of(&mut m.planner_tick_ms.clone());
         let mut per: Vec<f64> = m.servo_period_err_us.iter().map(|v| v.abs()).collect();
         let per = Summary::of(&mut per);
@@ -131,9 +137,27 @@ impl DemoSummary {
             success: false,
             failure: None,
             goals,
-            collisions: m.collisions,
-            protective_stops: m.protective_stops,
-            min_clearance_m: m.min_clearance(),
+            collisions: m.truth.collisions,
+            protective_stops: m.truth.protective_stops,
+            protective_stop_causes: m.truth.stops.iter().map(|s| s.describe()).collect(),
+            min_clearance_m: m.truth.min_clearance_m,
+            min_clearance_part: m.truth.min_clearance_at.as_ref().map(|a| a.0.clone()),
+            min_clearance_body: m.truth.min_clearance_at.as_ref().map(|a| a.1.clone()),
+            min_self_clearance_m: m.truth.min_self_clearance_m,
+            min_self_clearance_parts: m
+                .truth
+                .min_self_clearance_parts
+                .clone()
+                .map(|(a, b)| [a, b]),
+            min_pushable_clearance_m: m.truth.min_pushable_clearance_m,
+            planned_min_clearance_m: m.planned_min_clearance_m,
+            truth_frames: m.truth.frames,
+            truth_steps_missed: m.truth.steps_missed,
+            truth_steps: m
+                .truth
+                .first_step
+                .zip(m.truth.last_step)
+                .map(|(a, b)| [a, b]),
             planner_tick_p50_ms: tick.p50,
             planner_tick_p99_ms: tick.p99,
             planner_ticks: tick.n,
@@ -146,6 +170,7 @@ impl DemoSummary {
             reaction_samples_ms: m.reaction_ms.clone(),
             // (A reaction still pending at the end has its replan time but no reaction: left out.)
             replan_samples_ms: m.replan_ms[..m.replan_ms.len().min(m.reaction_ms.len())].to_vec(),
+            reaction_at_ns: m.reaction_at_ns.clone(),
             invalid_obstacles_max: m.invalid_obstacles_max,
             max_tracking_err_rad: m.samples.iter().map(|s| s.tracking_err).fold(0.0, f64::max),
             max_cmd_accel_rad_s2: m.max_cmd_accel,
@@ -176,22 +201,42 @@ impl DemoSummary {
             "urcem demo: {} (seed {}, {:.1} s)",
             self.scenario, self.seed, self.duration_s
         );
-        let _ = writeln!(s, "  {:<6} {:>10} {:>10}", "goal", "time (s)", "at (s)");
-        for (k, g) in self.goals.iter().enumerate() {
-            match (g.time_s, g.at_s) {
-                (Some(t), Some(a)) => {
-                    let _ = writeln!(s, "  {:<6} {:>10.2} {:>10.2}", k + 1, t, a);
-                }
-                _ => {
-                    let _ = writeln!(s, "  {:<6} {:>10} {:>10}", k + 1, "not reached", "");
-                }
-            }
-        }
+        episode::summary::write_goal_rows(&mut s, &self.goals);
         let fmt =
             |v: Option<f64>, unit: &str| v.map_or("n/a".to_string(), |v| format!("{v:.2} {unit}"));
-        let _ = writeln!(s, "  min clearance          {:.4} m", self.min_clearance_m);
-        let _ = writeln!(s, "  collisions             {}", self.collisions);
-        let _ = writeln!(s, "  protective stops       {}", self.protective_stops);
+        episode::summary::write_mesh_clearances(
+            &mut s,
+            "truth: ",
+            (
+                self.min_clearance_m,
+                &self.min_clearance_part,
+                &self.min_clearance_body,
+            ),
+            (self.min_self_clearance_m, &self.min_self_clearance_parts),
+        );
+        let _ = writeln!(
+            s,
+            "  min planned clearance  {:.4} m (planner's capsules along its best plans)",
+            self.planned_min_clearance_m
+        );
+        let _ = writeln!(
+            s,
+            "  collisions             {} (truth: contact on the official meshes)",
+            self.collisions
+        );
+        let _ = writeln!(
+            s,
+            "  protective stops       {} (truth: the simulated controller)",
+            self.protective_stops
+        );
+        for c in &self.protective_stop_causes {
+            let _ = writeln!(s, "    {c}");
+        }
+        let _ = writeln!(
+            s,
+            "  truth                  {} WorldTruth frames, {} steps missed",
+            self.truth_frames, self.truth_steps_missed
+        );
         let _ = writeln!(
             s,
             "  planner tick           p50 {:.2} ms, p99 {:.2} ms ({} ticks)",
@@ -215,17 +260,11 @@ impl DemoSummary {
             "  max tracking error     {:.4} rad",
             self.max_tracking_err_rad
         );
-        if self.mocap_stops > 0 {
-            let mut bodies = self.mocap_lost_bodies.clone();
-            bodies.dedup();
-            let _ = writeln!(
-                s,
-                "  mocap lost             {} stop(s) ({}), at rest {} after the first",
-                self.mocap_stops,
-                bodies.join(", "),
-                fmt(self.rest_after_mocap_loss_s, "s")
-            );
-        }
+        episode::summary::write_mocap_lost(
+            &mut s,
+            &self.mocap_lost_bodies,
+            self.rest_after_mocap_loss_s,
+        );
         if let (Some(before), Some(at)) = (self.goals_reached_before_restart, self.resumed_at_goal)
         {
             let _ = writeln!(
@@ -234,15 +273,7 @@ impl DemoSummary {
                 at + 1
             );
         }
-        let _ = writeln!(
-            s,
-            "  result                 {}",
-            if self.success {
-                "SUCCESS".to_string()
-            } else {
-                format!("FAILED: {}", self.failure.as_deref().unwrap_or("?"))
-            }
-        );
+        episode::summary::write_result(&mut s, self.success, self.failure.as_deref());
         s
     }
 }
@@ -335,39 +366,45 @@ pub fn plot(path: &Path, scene: &Scene, m: &Monitor) -> anyhow::Result<()> {
     ))?;
 
     let t_end = m.samples.last().map_or(1.0, |s| s.t.max(1.0));
-    type Getter = Box<dyn Fn(&super::monitor::Sample) -> f64>;
-    let series: [(&str, &str, Getter); 3] = [
-        ("best cost", "cost", Box::new(|s| s.cost)),
+    let of_samples = |f: fn(&super::monitor::Sample) -> f64| -> Vec<(f64, f64)> {
+        m.samples.iter().map(|s| (s.t, f(s))).collect()
+    };
+    // The clearance is the truth's (every 4th frame of 500 Hz is plenty for the plot).
+    let truth_clearance: Vec<(f64, f64)> = m
+        .truth
+        .clearance_series
+        .iter()
+        .step_by(4)
+        .map(|&(t, c)| (t, c.min(0.3)))
+        .collect();
+    type Panel<'a> = (&'a str, &'a str, Vec<(f64, f64)>);
+    let series: [Panel<'_>; 3] = [
+        ("best cost", "cost", of_samples(|s| s.cost)),
         (
-            "true clearance (m)",
+            "mesh clearance to obstacles, truth (m)",
             "m",
-            Box::new(|s| s.clearance.min(0.3)),
+            truth_clearance,
         ),
         (
             "tracking error |q - planned q| (rad)",
             "rad",
-            Box::new(|s| s.tracking_err),
+            of_samples(|s| s.tracking_err),
         ),
     ];
-    for (panel, (title, unit, f)) in panels.iter().zip(series.iter()) {
-        let vals: Vec<(f64, f64)> = m
-            .samples
-            .iter()
-            .map(|s| (s.t, f(s)))
-            .filter(|(_, v)| v.is_finite())
-            .collect();
+    for (panel, (title, unit, vals)) in panels.iter().zip(series) {
+        let vals: Vec<(f64, f64)> = vals.into_iter().filter(|(_, v)| v.is_finite()).collect();
         let (lo, hi) = vals.iter().fold((0.0_f64, 1e-6_f64), |(lo, hi), &(_, v)| {
             (lo.min(v), hi.max(v))
         });
         let mut c = ChartBuilder::on(panel)
-            .caption(*title, ("sans-serif", 18))
+            .caption(title, ("sans-serif", 18))
             .margin(8)
             .x_label_area_size(30)
             .y_label_area_size(60)
             .build_cartesian_2d(0.0..t_end, lo..hi * 1.05)?;
-        c.configure_mesh().x_desc("t (s)").y_desc(*unit).draw()?;
+        c.configure_mesh().x_desc("t (s)").y_desc(unit).draw()?;
         c.draw_series(LineSeries::new(vals, BLUE))?;
-        for g in &m.goals {
+        for g in &m.goals.reached {
             c.draw_series(std::iter::once(PathElement::new(
                 vec![(g.t, lo), (g.t, hi)],
                 GREEN.mix(0.6),

@@ -9,7 +9,7 @@
 
 use shm_types::{
     Frame, Header, JointState, MocapBody, MocapFrame, MocapStatus, OperatorCommand, PlannerStatus,
-    ServoStatus, TaskCommand, VelocitySegment,
+    ServoStatus, TaskCommand, TruthBody, VelocitySegment, WorldTruth,
 };
 
 /// MCAP message encoding of raw urcem frames.
@@ -41,6 +41,10 @@ const HEADER_FIELDS: &[FieldDesc] = fields!(Header, [
 const BODY_FIELDS: &[FieldDesc] = fields!(MocapBody, [
     id: "i32", role: "u32", shape: "u32", flags: "u32", name: "u8[32]", pos: "f64[3]", quat: "f64[4]",
     size: "f64[3]", age_ns: "u64", mean_error: "f64",
+]);
+
+const TRUTH_BODY_FIELDS: &[FieldDesc] = fields!(TruthBody, [
+    kind: "u32", index: "u32", name: "u8[32]", pos: "f64[3]", quat: "f64[4]", vel: "f64[3]", clearance_m: "f64",
 ]);
 
 /// A frame type that the recorder stores: its field list for the schema.
@@ -111,6 +115,16 @@ impl Recorded for MocapStatus {
     ]);
 }
 
+impl Recorded for WorldTruth {
+    const FIELDS: &'static [FieldDesc] = fields!(WorldTruth, [
+        header: "Header", step: "u64", q: "f64[6]", qd: "f64[6]", min_clearance_m: "f64", nearest_body: "i32",
+        contact: "u32", nearest_part: "u8[32]", min_self_clearance_m: "f64", self_parts: "u8[2][32]",
+        min_pushable_clearance_m: "f64", safety_mode: "i32", robot_mode: "i32", protective_stops: "u32",
+        stop_cause: "u32", stop_body: "i32", n_bodies: "u32", stop_time_ns: "u64", stop_distance_m: "f64",
+        bodies: "TruthBody[32]",
+    ]);
+}
+
 /// MCAP topic of a raw frame channel: `/` + the iceoryx2 service name, e.g. `/urcem/joint_state`.
 pub fn topic<F: Frame>() -> String {
     format!("/{}", F::SERVICE)
@@ -144,6 +158,7 @@ pub fn schema_json<F: Recorded>() -> String {
         "types": {
             "Header": {"size": core::mem::size_of::<Header>(), "fields": fields_json(HEADER_FIELDS)},
             "MocapBody": {"size": core::mem::size_of::<MocapBody>(), "fields": fields_json(BODY_FIELDS)},
+            "TruthBody": {"size": core::mem::size_of::<TruthBody>(), "fields": fields_json(TRUTH_BODY_FIELDS)},
         },
         "notes": "units: rad, rad/s, rad/s^2, m, ns (CLOCK_MONOTONIC of the publisher); quaternions (w, x, y, z); \
                   enums (servo_state, role, shape, kind) stored as u32, see shm_types",
@@ -237,6 +252,7 @@ mod tests {
         check_fields::<OperatorCommand>();
         check_fields::<PlannerStatus>();
         check_fields::<MocapStatus>();
+        check_fields::<WorldTruth>();
         assert_eq!(JointState::FIELDS.len(), 12);
     }
 

@@ -7,7 +7,7 @@ use sim_backend::world::{Robot, RobotModelConfig, Scene};
 
 /// Flange link of the UR5e URDF in `assets/`.
 pub const FLANGE_LINK: &str = "tool0";
-/// The Robotiq Hand-E TCP: 0.135 m along the flange z axis (DESIGN §6).
+/// The Robotiq Hand-E TCP: 0.135 m along the flange z axis (the tool the thesis and the scenes plan with).
 pub const TCP_Z_M: f64 = 0.135;
 
 /// Candidate locations of `assets/ur5e.urdf`: `$URCEM_ASSETS`, `./assets`, `/opt/urcem/assets`, two levels above the

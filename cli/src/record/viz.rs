@@ -1,6 +1,6 @@
 //! Foxglove well-known messages for the 3D view, built from urcem frames and the robot model.
 //!
-//! Frames: a fixed frame `world` (the robot base frame of the scene, DESIGN §10) and one frame per URDF link.
+//! Frames: a fixed frame `world` (the robot base frame, in which scenes give every pose) and one frame per URDF link.
 //! Colours: obstacles red, goals green, pushable objects orange, untyped bodies grey; an invalid (stale) mocap body
 //! is drawn faded.
 

@@ -79,27 +79,6 @@ enum Cmd {
         /// The CSV file.
         points: PathBuf,
     },
-    /// Decode throughput and loopback packet → MocapFrame-published latency (same as `urcem bench mocap`).
-    Bench {
-        /// Decode iterations per frame kind.
-        #[arg(long, default_value_t = 200_000)]
-        iterations: usize,
-        /// Frames measured for the latency.
-        #[arg(long, default_value_t = 2000)]
-        frames: usize,
-        /// Streaming rate of the latency server, Hz.
-        #[arg(long, default_value_t = 500.0)]
-        rate_hz: f64,
-        /// Rigid bodies in the synthetic 4.1 frame.
-        #[arg(long, default_value_t = 32)]
-        bodies: usize,
-        /// A recorded Motive 3.0 frame (FRAMEOFDATA datagram); default: the one built into the binary.
-        #[arg(long)]
-        fixture: Option<PathBuf>,
-        /// One JSON object instead of a table.
-        #[arg(long)]
-        json: bool,
-    },
 }
 
 fn main() -> std::process::ExitCode {
@@ -142,35 +121,8 @@ fn parse_host_port(s: &str, default_port: u16) -> Result<(Ipv4Addr, u16)> {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    match &cli.cmd {
-        Some(Cmd::Calibrate { points }) => return calibrate(points),
-        Some(Cmd::Bench {
-            iterations,
-            frames,
-            rate_hz,
-            bodies,
-            fixture,
-            json,
-        }) => {
-            let fx = match fixture {
-                Some(f) => std::fs::read(f).with_context(|| format!("reading {}", f.display()))?,
-                None => mocap::bench::MOTIVE_V3_FRAME.to_vec(),
-            };
-            let r = mocap::bench::run(&mocap::bench::BenchConfig {
-                iterations: *iterations,
-                frames: *frames,
-                rate_hz: *rate_hz,
-                bodies: *bodies,
-                fixture: fx,
-            })?;
-            if *json {
-                println!("{}", r.to_json());
-            } else {
-                print!("{}", r.table());
-            }
-            return Ok(());
-        }
-        None => {}
+    if let Some(Cmd::Calibrate { points }) = &cli.cmd {
+        return calibrate(points);
     }
     let natnet_version = match &cli.natnet_version {
         Some(v) => Some(

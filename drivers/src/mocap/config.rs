@@ -9,17 +9,8 @@ use serde::Deserialize;
 use shm_types::frames::{BodyRole, BodyShape};
 use std::net::Ipv4Addr;
 
-/// A configuration error: file, key, what is wrong.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("{file}: {key}: {why}")]
-pub struct ConfigError {
-    /// File name.
-    pub file: String,
-    /// The key (dotted path) or "toml" for syntax errors.
-    pub key: String,
-    /// What is wrong and what is allowed.
-    pub why: String,
-}
+/// A configuration error: the one config error of every loader (file, key, found, allowed).
+pub use shm_types::{ConfigError, ConfigErrorKind};
 
 /// Where the poses come from.
 #[derive(Debug, Clone, PartialEq)]
@@ -128,28 +119,27 @@ impl MocapConfig {
 
     /// Read and validate a file.
     pub fn load(path: &std::path::Path) -> Result<MocapConfig, ConfigError> {
-        let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: file.clone(),
-            key: "file".into(),
-            why: e.to_string(),
-        })?;
-        MocapConfig::parse(&file, &text)
+        let text = shm_types::config_error::read(path)?;
+        MocapConfig::parse(&path.display().to_string(), &text)
     }
 
     /// Parse and validate TOML text (`file` names it in errors).
     pub fn parse(file: &str, text: &str) -> Result<MocapConfig, ConfigError> {
-        let err = |key: &str, why: String| ConfigError {
-            file: file.to_string(),
-            key: key.to_string(),
-            why,
+        let path = std::path::Path::new(file);
+        let err = |key: &str, found: String, allowed: &str| {
+            ConfigError::value(key, found, allowed).in_file(path)
         };
-        let raw: Raw =
-            toml::from_str(text).map_err(|e| err("toml", e.to_string().trim().to_string()))?;
+        let raw: Raw = shm_types::config_error::parse_toml(Some(path), text)?;
         let domain = raw
             .domain
             .unwrap_or_else(|| shm_types::ipc::Domain::DEFAULT.to_string());
-        shm_types::ipc::Domain::new(&domain).map_err(|e| err("domain", e.to_string()))?;
+        shm_types::ipc::Domain::new(&domain).map_err(|e| {
+            err(
+                "domain",
+                format!("{domain:?} ({e})"),
+                shm_types::ipc::Domain::ALLOWED,
+            )
+        })?;
         let default_source = if raw.vrpn.is_some() && raw.natnet.is_none() {
             "vrpn"
         } else {
@@ -158,14 +148,12 @@ impl MocapConfig {
         let source = match raw.source.as_deref().unwrap_or(default_source) {
             "natnet" => {
                 let n = raw.natnet.ok_or_else(|| {
-                    err(
-                        "natnet",
-                        "missing [natnet] table (source = \"natnet\")".into(),
-                    )
+                    ConfigError::missing("natnet", "a [natnet] table (source = \"natnet\")")
+                        .in_file(path)
                 })?;
                 let ip = |key: &str, s: &str| -> Result<Ipv4Addr, ConfigError> {
                     s.parse()
-                        .map_err(|_| err(key, format!("{s:?} is not an IPv4 address")))
+                        .map_err(|_| err(key, format!("{s:?}"), "an IPv4 address"))
                 };
                 let server = ip("natnet.server", &n.server)?;
                 let multicast = if n.multicast.unwrap_or(false) {
@@ -176,7 +164,8 @@ impl MocapConfig {
                     if !group.is_multicast() {
                         return Err(err(
                             "natnet.group",
-                            format!("{group} is not a multicast address (224.0.0.0/4)"),
+                            group.to_string(),
+                            "a multicast address (224.0.0.0/4)",
                         ));
                     }
                     let iface = ip(
@@ -196,7 +185,8 @@ impl MocapConfig {
                     Some(v) => Some(parse_version(v).ok_or_else(|| {
                         err(
                             "natnet.assume_version",
-                            format!("{v:?}: expected MAJOR.MINOR between 2.5 and 4.1"),
+                            format!("{v:?}"),
+                            "MAJOR.MINOR between 2.5 and 4.1",
                         )
                     })?),
                 };
@@ -209,16 +199,23 @@ impl MocapConfig {
             }
             "vrpn" => {
                 let v = raw.vrpn.ok_or_else(|| {
-                    err("vrpn", "missing [vrpn] table (source = \"vrpn\")".into())
+                    ConfigError::missing("vrpn", "a [vrpn] table (source = \"vrpn\")").in_file(path)
                 })?;
                 SourceConfig::Vrpn(v.target.parse().map_err(
-                    |e: crate::vrpn::client::TargetError| err("vrpn.target", e.to_string()),
+                    |e: crate::vrpn::client::TargetError| {
+                        err(
+                            "vrpn.target",
+                            e.to_string(),
+                            "DEVICE@HOST[:PORT] or DEVICE@tcp://HOST:PORT",
+                        )
+                    },
                 )?)
             }
             other => {
                 return Err(err(
                     "source",
-                    format!("{other:?}: allowed \"natnet\" or \"vrpn\""),
+                    format!("{other:?}"),
+                    "\"natnet\" or \"vrpn\"",
                 ));
             }
         };
@@ -230,7 +227,8 @@ impl MocapConfig {
         {
             return Err(err(
                 "transform.translation",
-                "three finite numbers in m, each within ±100".into(),
+                format!("{translation:?}"),
+                "three finite numbers in m, each within ±100",
             ));
         }
         let r = t.rotation.unwrap_or([1.0, 0.0, 0.0, 0.0]);
@@ -238,10 +236,8 @@ impl MocapConfig {
         if !(q.norm() - 1.0).abs().lt(&1e-3) {
             return Err(err(
                 "transform.rotation",
-                format!(
-                    "{r:?} is not a unit quaternion (w, x, y, z): norm {}",
-                    q.norm()
-                ),
+                format!("{r:?} (norm {})", q.norm()),
+                "a unit quaternion (w, x, y, z), norm within 1e-3 of 1",
             ));
         }
         let transform = TransformConfig {
@@ -256,14 +252,16 @@ impl MocapConfig {
         if !(1.0..=10_000.0).contains(&stale) {
             return Err(err(
                 "health.stale_after_ms",
-                format!("{stale}: allowed 1 to 10000 ms"),
+                stale.to_string(),
+                "1 to 10000 ms",
             ));
         }
         let period = h.status_period_ms.unwrap_or(100.0);
         if !(1.0..=10_000.0).contains(&period) {
             return Err(err(
                 "health.status_period_ms",
-                format!("{period}: allowed 1 to 10000 ms"),
+                period.to_string(),
+                "1 to 10000 ms",
             ));
         }
         let health = HealthConfig {
@@ -276,13 +274,15 @@ impl MocapConfig {
             if b.name.is_empty() || b.name.len() > shm_types::frames::NAME_LEN {
                 return Err(err(
                     &key("name"),
-                    format!("{:?}: 1 to {} bytes", b.name, shm_types::frames::NAME_LEN),
+                    format!("{:?}", b.name),
+                    &format!("1 to {} bytes", shm_types::frames::NAME_LEN),
                 ));
             }
             if bodies.iter().any(|x: &BodyConfig| x.name == b.name) {
                 return Err(err(
                     &key("name"),
-                    format!("{:?} is configured twice", b.name),
+                    format!("{:?} (configured twice)", b.name),
+                    "a name no other body has",
                 ));
             }
             let role = match b.role.as_str() {
@@ -293,7 +293,8 @@ impl MocapConfig {
                 r => {
                     return Err(err(
                         &key("role"),
-                        format!("{r:?}: allowed obstacle, goal, pushable, none"),
+                        format!("{r:?}"),
+                        "obstacle, goal, pushable, none",
                     ));
                 }
             };
@@ -311,7 +312,8 @@ impl MocapConfig {
                 s => {
                     return Err(err(
                         &key("shape"),
-                        format!("{s:?}: allowed sphere, box, capsule, none"),
+                        format!("{s:?}"),
+                        "sphere, box, capsule, none",
                     ));
                 }
             };
@@ -329,8 +331,9 @@ impl MocapConfig {
             {
                 return Err(err(
                     &key("size"),
-                    format!(
-                        "{size:?}: {shape:?} needs {want} sizes in m, each in (0, 10] (sphere [radius], box [half x, y, z], capsule [radius, half length])"
+                    format!("{size:?}"),
+                    &format!(
+                        "{shape:?} needs {want} sizes in m, each in (0, 10] (sphere [radius], box [half x, y, z], capsule [radius, half length])"
                     ),
                 ));
             }
@@ -347,11 +350,8 @@ impl MocapConfig {
         if bodies.len() > shm_types::frames::MAX_BODIES {
             return Err(err(
                 "body",
-                format!(
-                    "{} bodies: at most {}",
-                    bodies.len(),
-                    shm_types::frames::MAX_BODIES
-                ),
+                format!("{} bodies", bodies.len()),
+                &format!("at most {}", shm_types::frames::MAX_BODIES),
             ));
         }
         Ok(MocapConfig {

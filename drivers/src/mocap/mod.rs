@@ -1,9 +1,8 @@
-//! The mocap ingest pipeline shared by the `urcem-mocap` binary, its replay mode and the bench: the mocap → robot
+//! The mocap ingest pipeline shared by the `urcem-mocap` binary, its replay mode and `urcem bench mocap`: the mocap → robot
 //! base transform ([`Transform`], [`calibrate`]), the body name → role map and the health rules from config
 //! ([`MocapConfig`]), and [`Ingest`], which turns decoded bodies into a [`shm_types::MocapFrame`] with every body's
 //! age and validity.
 
-pub mod bench;
 mod calib;
 mod config;
 mod ingest;
@@ -12,7 +11,8 @@ pub mod source;
 
 pub use calib::{CalibError, Calibration, PointPair, calibrate, read_points_csv};
 pub use config::{
-    BodyConfig, ConfigError, HealthConfig, MocapConfig, NatNetSource, SourceConfig, TransformConfig,
+    BodyConfig, ConfigError, ConfigErrorKind, HealthConfig, MocapConfig, NatNetSource,
+    SourceConfig, TransformConfig,
 };
 pub use ingest::{Ingest, IngestStats, RawBody};
 

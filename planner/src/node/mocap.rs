@@ -15,7 +15,7 @@ struct ObstacleLink {
     body: String,
     /// What losing its stream does (the scene's `on_mocap_loss`).
     policy: MocapLoss,
-    /// The last valid sample and the filtered velocity (restarted when the body is lost).
+    /// The last valid sample and the velocity fit (restarted when the body is lost).
     track: Track,
     /// Whether the world model currently has this obstacle valid (not inflated).
     valid: bool,
@@ -93,7 +93,16 @@ impl MocapLinks {
             if let Some(link) = self.obstacles.iter_mut().find(|l| l.body == name) {
                 let world = planner.world_mut();
                 if b.is_valid() && b.role != BodyRole::Goal as u32 {
-                    if !link.track.update(measured, pos, &self.prediction) {
+                    // The velocity is timed on the mocap system's clock (its exposure time, by the same age),
+                    // which receive jitter does not disturb; a source without one is timed on receipt.
+                    let clock = match m.header.source_stamp_ns {
+                        0 => measured,
+                        s => s.saturating_sub(b.age_ns),
+                    };
+                    if !link
+                        .track
+                        .update_timed(measured, clock, pos, &self.prediction)
+                    {
                         continue; // the same sample again, or an older one
                     }
                     link.last_valid_ns =

@@ -1,4 +1,5 @@
-//! `urcem-servo --config FILE`: the 125 Hz servo loop that alone commands the arm (DESIGN §4, §7).
+//! `urcem-servo --config FILE`: the 125 Hz servo loop that alone commands the arm (ARCHITECTURE.md, "Segments" and "The
+//! servo's faults").
 //!
 //! Start-up: load and validate the config, lock memory, pin the CPU and set SCHED_FIFO (warning where not
 //! permitted), open shared memory, then run the loop: connect RTDE, upload the control program, follow segments.

@@ -98,6 +98,10 @@ struct Args {
     /// this on a shared network without meaning to: multicast leaves the machine.
     #[arg(long)]
     natnet_multicast_if: Option<std::net::Ipv4Addr>,
+    /// Publish the simulated world's truth (`WorldTruth` on `urcem/truth`, every controller cycle) in this
+    /// iceoryx2 domain. Without it nothing is published.
+    #[arg(long)]
+    domain: Option<String>,
     /// Fault injection for tests: serve a line protocol on this port (same address as the other servers,
     /// loopback only) that freezes actual_q, injects NaN, restarts the controller, drops the RTDE link or floods
     /// RTDE text messages (see `sim_backend::standin::faults`). Off by default.
@@ -186,7 +190,10 @@ fn main() -> anyhow::Result<()> {
             }
             tracing::info!(scene = %scene.name, obstacles = scene.obstacles.len(), pushables = scene.pushables.len(),
                            "scene loaded");
-            Box::new(SceneModel::new(scene))
+            Box::new(
+                SceneModel::new(scene)
+                    .with_context(|| format!("--scene {}: the truth's meshes", path.display()))?,
+            )
         }
         None => Box::new(DhUr5e::default()),
     };
@@ -207,6 +214,11 @@ fn main() -> anyhow::Result<()> {
                 .name("faults".into())
                 .spawn(move || sim_backend::standin::faults::serve(l, shared))?,
         );
+    }
+    if let Some(d) = &args.domain {
+        let t = sim_backend::standin::truthpub::spawn(handle.shared.clone(), d)
+            .with_context(|| format!("--domain {d}"))?;
+        handle.attach(t);
     }
     let stop = shm_types::signals::StopFlag::install()?;
     // Run until SIGINT/SIGTERM (a clean shutdown: the servers' threads are joined, exit 0).

@@ -193,7 +193,7 @@ pub enum MotionCommand {
         a: f64,
     },
     /// One cycle of a position-controlled move (`movej`, `movel`, `servoj`, splines; see
-    /// [`super::motion`]): the joint targets for the cycle it takes effect in. The program sends one per cycle; a
+    /// `motion`): the joint targets for the cycle it takes effect in. The program sends one per cycle; a
     /// cycle without a fresh setpoint holds the position if the last one was at rest and brakes with the protective
     /// stop deceleration otherwise.
     Setpoint {
@@ -287,7 +287,7 @@ impl std::fmt::Display for StopCause {
 
 /// Why a dashboard or power request was refused.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum RequestError {
+pub(crate) enum RequestError {
     /// Unlock asked for before the required delay after the stop.
     TooEarly,
     /// The arm is not in the state the request needs.
@@ -366,15 +366,15 @@ impl Arm {
         self.q
     }
     /// True joint velocities (rad/s).
-    pub fn qd_true(&self) -> Joints {
+    pub(crate) fn qd_true(&self) -> Joints {
         self.qd
     }
     /// Reported joint positions (rad): true positions plus encoder noise.
-    pub fn q_actual(&self) -> Joints {
+    pub(crate) fn q_actual(&self) -> Joints {
         self.q_meas
     }
     /// Reported joint velocities (rad/s).
-    pub fn qd_actual(&self) -> Joints {
+    pub(crate) fn qd_actual(&self) -> Joints {
         self.qd_meas
     }
     /// Target joint positions of the trajectory generator (rad).
@@ -386,7 +386,7 @@ impl Arm {
         self.qd_target
     }
     /// Target joint accelerations (rad/s²).
-    pub fn qdd_target(&self) -> Joints {
+    pub(crate) fn qdd_target(&self) -> Joints {
         self.qdd_target
     }
     /// UR robot_mode code.
@@ -402,7 +402,7 @@ impl Arm {
         self.last_stop.as_ref()
     }
     /// True while motion commands are accepted: RUNNING and NORMAL.
-    pub fn accepts_motion(&self) -> bool {
+    pub(crate) fn accepts_motion(&self) -> bool {
         self.robot_mode == robot_mode::RUNNING && self.safety_mode == safety_mode::NORMAL
     }
     /// True when the arm is at rest (all true joint speeds below 1e-9 rad/s).
@@ -417,7 +417,7 @@ impl Arm {
     }
 
     /// UR joint_mode of every joint.
-    pub fn joint_modes(&self) -> [i32; DOF] {
+    pub(crate) fn joint_modes(&self) -> [i32; DOF] {
         let m = match self.robot_mode {
             robot_mode::RUNNING => joint_mode::RUNNING,
             robot_mode::IDLE => joint_mode::IDLE,
@@ -451,7 +451,7 @@ impl Arm {
     }
 
     /// Dashboard `power on`: POWER_OFF → POWER_ON → IDLE after `power_on_ns`.
-    pub fn power_on(&mut self) -> Result<(), RequestError> {
+    pub(crate) fn power_on(&mut self) -> Result<(), RequestError> {
         match self.robot_mode {
             robot_mode::POWER_OFF => {
                 self.robot_mode = robot_mode::POWER_ON;
@@ -464,7 +464,7 @@ impl Arm {
     }
 
     /// Dashboard `power off`: the arm stops where it is (brakes) and goes to POWER_OFF.
-    pub fn power_off(&mut self) {
+    pub(crate) fn power_off(&mut self) {
         self.robot_mode = robot_mode::POWER_OFF;
         self.brake_releasing = false;
         self.halt_in_place();
@@ -472,7 +472,7 @@ impl Arm {
 
     /// Dashboard `brake release`: from POWER_OFF, POWER_ON or IDLE (powering on first if needed) to RUNNING, after
     /// `brake_release_ns` in IDLE.
-    pub fn brake_release(&mut self) -> Result<(), RequestError> {
+    pub(crate) fn brake_release(&mut self) -> Result<(), RequestError> {
         match self.robot_mode {
             robot_mode::POWER_OFF => {
                 self.power_on()?;
@@ -496,7 +496,7 @@ impl Arm {
     }
 
     /// Enter protective stop (no-op if already stopped): the arm decelerates with `stop_decel`, pending and active
-    /// commands are dropped, and new ones are refused until [`Arm::unlock_protective_stop`].
+    /// commands are dropped, and new ones are refused until `Arm::unlock_protective_stop`.
     pub fn protective_stop(&mut self, cause: StopCause) -> bool {
         if self.safety_mode == safety_mode::PROTECTIVE_STOP {
             return false;
@@ -512,12 +512,12 @@ impl Arm {
     }
 
     /// Time since the last protective stop (ns), if the arm is in one.
-    pub fn protective_stop_age_ns(&self) -> Option<u64> {
+    pub(crate) fn protective_stop_age_ns(&self) -> Option<u64> {
         (self.safety_mode == safety_mode::PROTECTIVE_STOP).then(|| self.now_ns - self.stop_at_ns)
     }
 
     /// Dashboard `unlock protective stop`: back to NORMAL once `unlock_delay_ns` have passed since the stop.
-    pub fn unlock_protective_stop(&mut self) -> Result<(), RequestError> {
+    pub(crate) fn unlock_protective_stop(&mut self) -> Result<(), RequestError> {
         match self.protective_stop_age_ns() {
             None => Err(RequestError::WrongState),
             Some(age) if age < self.cfg.unlock_delay_ns => Err(RequestError::TooEarly),

@@ -11,42 +11,10 @@ use std::time::Duration;
 pub const CONTROLLER_PERIOD_NS: u64 = 2_000_000;
 
 /// The controller's cycle in seconds.
-pub const CONTROLLER_PERIOD_S: f64 = CONTROLLER_PERIOD_NS as f64 * 1e-9;
+pub(crate) const CONTROLLER_PERIOD_S: f64 = CONTROLLER_PERIOD_NS as f64 * 1e-9;
 
-/// CLOCK_MONOTONIC now, in ns.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe {
-        libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts);
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-/// Sleep until CLOCK_MONOTONIC reaches `deadline_ns` (absolute), retrying after signals.
-pub fn sleep_until_ns(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
-    loop {
-        // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with TIMER_ABSTIME.
-        let rc = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        if rc != libc::EINTR {
-            break;
-        }
-    }
-}
+pub use shm_types::clock::monotonic_ns;
+pub(crate) use shm_types::clock::sleep_until as sleep_until_ns;
 
 /// A periodic timer on absolute deadlines (`clock_nanosleep(TIMER_ABSTIME)`): period errors never accumulate, and a
 /// late wake-up is followed by an earlier one rather than shifting every later deadline.
@@ -112,7 +80,7 @@ pub enum Pacing {
 
 impl Pacing {
     /// Wall-clock period of one controller tick (ns) at this pacing, `None` for manual pacing.
-    pub fn tick_period_ns(&self) -> Option<u64> {
+    pub(crate) fn tick_period_ns(&self) -> Option<u64> {
         match *self {
             Pacing::Realtime { speed } if speed > 0.0 => {
                 Some(((CONTROLLER_PERIOD_NS as f64 / speed).round() as u64).max(1))

@@ -1,6 +1,6 @@
 //! The simulated UR controller: the arm, its I/O and registers, the program that runs on it (urcem's control program
-//! emulated from its register protocol, ur_rtde's control script ([`super::ur_rtde`]), the UR Client Library's
-//! `external_control` ([`super::external_control`]), or a one-line URScript command), the RTDE input watchdog, and
+//! emulated from its register protocol, ur_rtde's control script (`ur_rtde`), the UR Client Library's
+//! `external_control` (`external_control`), or a one-line URScript command), the RTDE input watchdog, and
 //! after every 2 ms cycle a [`Snapshot`] of everything RTDE can report.
 //!
 //! [`Controller::step`] is a pure tick: it advances simulated time by one cycle and never reads a clock or does I/O,
@@ -21,7 +21,7 @@ use super::model::{ArmModel, Clearance, DhUr5e, Pose};
 use super::ur_rtde::{self, ProgramIo, RtdeControlEmu, RtdeControlParams};
 
 /// Number of int and double registers per direction (0..=47).
-pub const N_REGISTERS: usize = 48;
+pub(crate) const N_REGISTERS: usize = 48;
 
 /// Which controller the stand-in pretends to be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -35,14 +35,14 @@ pub enum Persona {
 
 impl Persona {
     /// Controller version reported by RTDE `v` (major, minor, bugfix, build).
-    pub fn controller_version(self) -> (u32, u32, u32, u32) {
+    pub(crate) fn controller_version(self) -> (u32, u32, u32, u32) {
         match self {
             Persona::ESeries => (5, 11, 1, 108318),
             Persona::Cb3 => (3, 15, 7, 106331),
         }
     }
     /// Highest RTDE output frequency (Hz).
-    pub fn max_frequency_hz(self) -> f64 {
+    pub(crate) fn max_frequency_hz(self) -> f64 {
         match self {
             Persona::ESeries => 500.0,
             Persona::Cb3 => 125.0,
@@ -67,7 +67,7 @@ impl Persona {
 
 /// Parameters of urcem's control program, read from the header line of an uploaded program.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ControlProgramParams {
+pub(crate) struct ControlProgramParams {
     /// Program name (from `def NAME():`).
     pub name: String,
     /// Program version (`URCEM_VERSION`), reported in output int register BASE+2.
@@ -252,6 +252,16 @@ pub struct Snapshot {
     pub clearance: Option<Clearance>,
     /// Mocap-tracked bodies of the scene this cycle (robot base frame).
     pub bodies: Vec<super::worldmodel::TrackedBody>,
+    /// True joint positions (no encoder noise), rad.
+    pub q_true: Joints,
+    /// True joint velocities, rad/s.
+    pub qd_true: Joints,
+    /// Protective stops so far.
+    pub protective_stops: u64,
+    /// The most recent protective stop: its cause and simulated time (ns).
+    pub last_stop: Option<(StopCause, u64)>,
+    /// The truth this cycle's contact decision was based on (scene models only).
+    pub truth: Option<super::worldmodel::TruthSample>,
 }
 
 /// Configuration of the simulated controller.
@@ -309,6 +319,9 @@ pub struct Controller {
     clearance: Option<Clearance>,
     events: Vec<Event>,
     tick: u64,
+    protective_stops: u64,
+    last_stop: Option<(StopCause, u64)>,
+    was_stopped: bool,
 }
 
 impl std::fmt::Debug for Controller {
@@ -350,6 +363,9 @@ impl Controller {
             clearance: None,
             events: Vec::new(),
             tick: 0,
+            protective_stops: 0,
+            last_stop: None,
+            was_stopped: false,
             cfg,
         }
     }
@@ -363,7 +379,7 @@ impl Controller {
         &self.arm
     }
     /// The arm, for dashboard requests and tests.
-    pub fn arm_mut(&mut self) -> &mut Arm {
+    pub(crate) fn arm_mut(&mut self) -> &mut Arm {
         &mut self.arm
     }
     /// Registers and I/O.
@@ -396,7 +412,10 @@ impl Controller {
         self.program_generation
     }
     /// The running `external_control` program of generation `generation`, for its network link.
-    pub fn external_control_mut(&mut self, generation: u64) -> Option<&mut ExternalControlEmu> {
+    pub(crate) fn external_control_mut(
+        &mut self,
+        generation: u64,
+    ) -> Option<&mut ExternalControlEmu> {
         if generation != self.program_generation {
             return None;
         }
@@ -440,13 +459,13 @@ impl Controller {
         }
     }
     /// Mutable registers for other RTDE inputs (bits, speed slider, digital outputs).
-    pub fn registers_mut(&mut self) -> &mut Registers {
+    pub(crate) fn registers_mut(&mut self) -> &mut Registers {
         &mut self.regs
     }
 
     /// Start urcem's control program (replacing any running program). Refused (false) unless the arm is RUNNING
     /// and NORMAL, as PolyScope refuses to run a program otherwise.
-    pub fn start_control_program(&mut self, p: ControlProgramParams) -> bool {
+    pub(crate) fn start_control_program(&mut self, p: ControlProgramParams) -> bool {
         if !self.arm.accepts_motion() {
             warn!(program = %p.name, "program refused: robot not RUNNING/NORMAL");
             return false;
@@ -486,7 +505,7 @@ impl Controller {
     }
 
     /// Start ur_rtde's control script (replacing any running program). Refused (false) unless RUNNING/NORMAL.
-    pub fn start_ur_rtde_program(&mut self, p: RtdeControlParams) -> bool {
+    pub(crate) fn start_ur_rtde_program(&mut self, p: RtdeControlParams) -> bool {
         if !self.arm.accepts_motion() {
             warn!(program = %p.name, "program refused: robot not RUNNING/NORMAL");
             return false;
@@ -501,7 +520,7 @@ impl Controller {
 
     /// Start the UR Client Library's `external_control` program (replacing any running program); returns its
     /// generation for the network link, or `None` when refused (robot not RUNNING/NORMAL).
-    pub fn start_external_control(&mut self, p: ExternalControlParams) -> Option<u64> {
+    pub(crate) fn start_external_control(&mut self, p: ExternalControlParams) -> Option<u64> {
         if !self.arm.accepts_motion() {
             warn!(program = %p.name, "program refused: robot not RUNNING/NORMAL");
             return None;
@@ -521,7 +540,7 @@ impl Controller {
 
     /// A program the stand-in cannot run was uploaded: the running program is replaced by it and it stops at once,
     /// so the controller shows a stopped program of that name (as a real one whose program ended or failed).
-    pub fn reject_program(&mut self, name: &str, first_line: &str) {
+    pub(crate) fn reject_program(&mut self, name: &str, first_line: &str) {
         warn!(program = %name, "program not supported by urcem-sim: first line {first_line:?}");
         self.stop_program("replaced by a new program");
         self.events.push(Event::ProgramRejected {
@@ -551,7 +570,7 @@ impl Controller {
     }
 
     /// Dashboard `stop` (or any reason): stop the program; the arm brakes with the last acceleration.
-    pub fn stop_program(&mut self, reason: &'static str) {
+    pub(crate) fn stop_program(&mut self, reason: &'static str) {
         if let Some(p) = self.program.take() {
             let name = self.program_name.clone().unwrap_or_default();
             info!(program = %name, reason, "program stopped");
@@ -570,7 +589,7 @@ impl Controller {
     }
 
     /// Dashboard `pause`: the program pauses (arm brakes), `play` resumes it.
-    pub fn pause_program(&mut self) -> bool {
+    pub(crate) fn pause_program(&mut self) -> bool {
         if self.program.is_none() || self.runtime != runtime_state::PLAYING {
             return false;
         }
@@ -592,7 +611,7 @@ impl Controller {
     }
 
     /// Dashboard `play`: resume a paused program. Fails without a program or when the arm is not RUNNING/NORMAL.
-    pub fn play_program(&mut self) -> bool {
+    pub(crate) fn play_program(&mut self) -> bool {
         if !self.arm.accepts_motion() {
             return false;
         }
@@ -671,6 +690,17 @@ impl Controller {
             self.program = None;
             self.runtime = runtime_state::STOPPED;
         }
+        // Every entry into protective stop counts, whatever triggered it (contact, limits, a test's request).
+        let stopped = self.arm.safety_mode() == safety_mode::PROTECTIVE_STOP;
+        if stopped && !self.was_stopped {
+            self.protective_stops += 1;
+            self.last_stop = self
+                .arm
+                .last_stop()
+                .cloned()
+                .map(|c| (c, self.arm.now_ns()));
+        }
+        self.was_stopped = stopped;
         self.snapshot()
     }
 
@@ -914,6 +944,11 @@ impl Controller {
             program_name: self.program_name.clone(),
             clearance: self.clearance.clone(),
             bodies: self.model.tracked_bodies(),
+            q_true: arm.q_true(),
+            qd_true: arm.qd_true(),
+            protective_stops: self.protective_stops,
+            last_stop: self.last_stop.clone(),
+            truth: self.model.truth(),
         }
     }
 }

@@ -340,16 +340,6 @@ impl ExternalControlEmu {
         }
     }
 
-    /// Its parameters.
-    pub fn params(&self) -> &ExternalControlParams {
-        &self.p
-    }
-
-    /// The control mode the program is in.
-    pub fn control_mode(&self) -> i32 {
-        self.control_mode
-    }
-
     /// The link connected all sockets.
     pub fn link_connected(&mut self) {
         info!(program = %self.p.name, "ExternalControl: External control active");

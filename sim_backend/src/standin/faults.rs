@@ -18,7 +18,7 @@
 //! | `status` | what is in effect | `ok ...` |
 //! | `truth` | the simulated arm's own state, one JSON object: controller time `t_ns`, true `q`/`qd` (rad, rad/s, no encoder noise, no injected fault), `robot_mode`, `safety_mode`, `last_stop` (cause of the last protective stop, or null), `program` (the running program, or null) | `ok {...}` |
 //!
-//! Any other line gets `error: ...`. [`Faults::apply`] changes a cycle's [`Snapshot`] before the RTDE writers see
+//! Any other line gets `error: ...`. `Faults::apply` changes a cycle's [`Snapshot`] before the RTDE writers see
 //! it; the simulated arm itself never sees a fault (the truth stays the truth).
 
 use std::io::{BufRead, BufReader, Write};
@@ -34,9 +34,9 @@ use super::controller::Snapshot;
 use super::sim::Shared;
 
 /// Longest command line (bytes).
-pub const MAX_LINE: usize = 256;
+pub(crate) const MAX_LINE: usize = 256;
 /// Most text messages one `flood_text` sends.
-pub const MAX_FLOOD: u64 = 10_000_000;
+pub(crate) const MAX_FLOOD: u64 = 10_000_000;
 
 #[derive(Debug, Default)]
 struct State {
@@ -57,7 +57,7 @@ struct State {
 }
 
 /// Most outputs `hide_output` hides at once.
-pub const MAX_HIDDEN: usize = 16;
+pub(crate) const MAX_HIDDEN: usize = 16;
 
 /// The faults in effect, shared by the controller tick, the RTDE server and the control socket.
 #[derive(Debug, Default)]
@@ -71,7 +71,7 @@ impl Faults {
     }
 
     /// Applies the faults in effect to one cycle's snapshot (called before it is published to the RTDE writers).
-    pub fn apply(&self, snap: &mut Snapshot) {
+    pub(crate) fn apply(&self, snap: &mut Snapshot) {
         let mut s = self.lock();
         let t = snap.time_ns;
         s.last_time_ns = t;
@@ -108,7 +108,7 @@ impl Faults {
 
     /// Called by the RTDE server for each new connection with the connection's writer. Returns `false` while the
     /// link is blocked (`drop_rtde`): the server closes the connection at once.
-    pub fn register_rtde(&self, writer: &Arc<Mutex<TcpStream>>) -> bool {
+    pub(crate) fn register_rtde(&self, writer: &Arc<Mutex<TcpStream>>) -> bool {
         let mut s = self.lock();
         if s.rtde_blocked_until.is_some_and(|u| Instant::now() < u) {
             return false;
@@ -157,7 +157,7 @@ impl Faults {
     }
 
     /// Sends `count` text messages to every RTDE connection (on a thread of its own). Returns the connections.
-    pub fn flood_text(&self, count: u64) -> usize {
+    pub(crate) fn flood_text(&self, count: u64) -> usize {
         let conns = self.connections();
         let n = conns.len();
         let _ = std::thread::Builder::new()
@@ -167,7 +167,7 @@ impl Faults {
     }
 
     /// Whether RTDE output `name` is hidden (`hide_output`): the RTDE server answers `NOT_FOUND` for it.
-    pub fn hides_output(&self, name: &str) -> bool {
+    pub(crate) fn hides_output(&self, name: &str) -> bool {
         self.lock().hidden.iter().any(|h| h == name)
     }
 
@@ -247,7 +247,7 @@ fn flood(conns: &[Arc<Mutex<TcpStream>>], count: u64) {
 }
 
 /// Executes one command line; returns the reply line.
-pub fn handle_line(shared: &Shared, line: &str) -> String {
+pub(crate) fn handle_line(shared: &Shared, line: &str) -> String {
     let mut it = line.split_whitespace();
     let cmd = it.next().unwrap_or("");
     let arg = it.next();

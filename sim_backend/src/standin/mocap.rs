@@ -24,7 +24,7 @@ use super::sim::Shared;
 use super::worldmodel::TrackedBody;
 
 /// How long a unicast client keeps receiving frames after its last CONNECT or KEEPALIVE (ns).
-pub const CLIENT_TIMEOUT_NS: u64 = 5_000_000_000;
+pub(crate) const CLIENT_TIMEOUT_NS: u64 = 5_000_000_000;
 
 /// Configuration of the simulated mocap server.
 #[derive(Debug, Clone)]
@@ -69,7 +69,7 @@ impl Default for MocapConfig {
 }
 
 /// Robot base frame (z up) to Motive's y-up frame: x stays, z becomes y, y becomes −z.
-pub fn zup_to_yup() -> DQuat {
+pub(crate) fn zup_to_yup() -> DQuat {
     DQuat::from_rotation_x(-std::f64::consts::FRAC_PI_2)
 }
 
@@ -114,7 +114,7 @@ pub fn frame_bodies(bodies: &[TrackedBody], cfg: &MocapConfig, rng: &mut SimRng)
 }
 
 /// Model definitions of the tracked bodies.
-pub fn model_defs(bodies: &[TrackedBody]) -> Vec<DataDescription> {
+pub(crate) fn model_defs(bodies: &[TrackedBody]) -> Vec<DataDescription> {
     bodies
         .iter()
         .enumerate()

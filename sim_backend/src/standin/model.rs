@@ -24,17 +24,7 @@ impl Pose {
     }
 }
 
-/// Rotation vector (axis · angle, rad) of a unit quaternion, angle in [0, π].
-pub fn rotation_vector(q: DQuat) -> DVec3 {
-    let q = if q.w < 0.0 { -q } else { q };
-    let v = DVec3::new(q.x, q.y, q.z);
-    let s = v.length();
-    if s < 1e-12 {
-        return v * 2.0;
-    }
-    let angle = 2.0 * s.atan2(q.w);
-    v / s * angle
-}
+pub use crate::world::ik::rotation_vector;
 
 /// The smallest clearance this cycle: which pair, and its signed distance (m, negative = penetration).
 #[derive(Debug, Clone, PartialEq)]
@@ -58,6 +48,10 @@ pub trait ArmModel: Send {
     fn tracked_bodies(&self) -> Vec<super::worldmodel::TrackedBody> {
         Vec::new()
     }
+    /// The truth behind the last `clearance` call (true geometry, every scene body), if the model has one.
+    fn truth(&self) -> Option<super::worldmodel::TruthSample> {
+        None
+    }
 }
 
 /// UR5e forward kinematics from the published DH parameters (standard DH, base frame of the UR controller) with a
@@ -69,9 +63,11 @@ pub struct DhUr5e {
 }
 
 impl Default for DhUr5e {
-    /// Robotiq Hand-E: TCP 0.135 m along flange z.
+    /// The shipped Robotiq Hand-E's TCP (`assets/robotiq_hande.toml`).
     fn default() -> Self {
-        Self { tcp_z: 0.135 }
+        Self {
+            tcp_z: crate::world::Tool::hande_tcp_z(),
+        }
     }
 }
 
@@ -131,8 +127,9 @@ mod tests {
 
     #[test]
     fn thesis_start_pose_tcp() {
-        // DESIGN §10: q = [1.5, −1.8, 1.75, −1.25, −1.6, 0] gives a TCP at about (0.103, −0.337, 0.343).
-        let p = DhUr5e::default().tcp_pose(&[1.5, -1.8, 1.75, -1.25, -1.6, 0.0]);
+        // The thesis' start pose q = [1.5, −1.8, 1.75, −1.25, −1.6, 0] gives a TCP at about (0.103, −0.337, 0.343) with
+        // the thesis' 0.135 m tool.
+        let p = DhUr5e { tcp_z: 0.135 }.tcp_pose(&[1.5, -1.8, 1.75, -1.25, -1.6, 0.0]);
         assert!(
             (p.pos - DVec3::new(0.103, -0.337, 0.343)).length() < 0.01,
             "{:?}",

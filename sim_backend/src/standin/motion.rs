@@ -104,6 +104,7 @@ impl Trapezoid {
     }
 
     /// Peak speed.
+    #[cfg(test)]
     pub fn peak_speed(&self) -> f64 {
         self.v
     }
@@ -149,49 +150,14 @@ pub fn pose_from_ur(p: &[f64; 6]) -> Pose {
     }
 }
 
-/// The 6-D error twist from `a` to `b`: position difference (m) and rotation vector of `b · a⁻¹` (rad), base frame.
-fn pose_error(a: &Pose, b: &Pose) -> Vector6<f64> {
-    let dp = b.pos - a.pos;
-    let dr = rotation_vector(b.rot * a.rot.inverse());
-    Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)
-}
-
-/// Numerical inverse kinematics: the joint positions nearest `seed` (rad) whose TCP pose is `target`, by damped
-/// Newton steps on a finite-difference Jacobian of `model`'s forward kinematics. `None` when it does not converge to
-/// 1e-9 m / 1e-9 rad (unreachable target or a singularity on the way).
+/// Numerical inverse kinematics ([`crate::world::ik::inverse_kinematics`]) on `model`'s forward kinematics: the
+/// joint positions nearest `seed` (rad) whose TCP pose is `target`, `None` when it does not converge.
 pub fn inverse_kinematics(model: &dyn ArmModel, target: &Pose, seed: &Joints) -> Option<Joints> {
-    const H: f64 = 1e-7;
-    const TOL: f64 = 1e-9;
-    let mut q = *seed;
-    for _ in 0..50 {
-        let here = model.tcp_pose(&q);
-        let e = pose_error(&here, target);
-        if e.amax() < TOL {
-            return Some(q);
-        }
-        let mut jac = Matrix6::<f64>::zeros();
-        for j in 0..DOF {
-            let mut qh = q;
-            qh[j] += H;
-            let col = pose_error(&here, &model.tcp_pose(&qh)) / H;
-            jac.set_column(j, &col);
-        }
-        // Damped least squares: (JᵀJ + λ²I) dq = Jᵀe; λ small, grows near singularities through the error.
-        let lambda2 = 1e-8 + 1e-4 * e.norm_squared();
-        let lhs = jac.transpose() * jac + Matrix6::identity() * lambda2;
-        let rhs = jac.transpose() * e;
-        let dq = lhs.lu().solve(&rhs)?;
-        // Limit the step so a far target is approached gradually (keeps the nearest configuration).
-        let scale = (0.3 / dq.amax()).min(1.0);
-        for j in 0..DOF {
-            q[j] += dq[j] * scale;
-        }
-        if q.iter().any(|v| !v.is_finite()) {
-            return None;
-        }
-    }
-    let e = pose_error(&model.tcp_pose(&q), target);
-    (e.amax() < TOL * 10.0).then_some(q)
+    let fk = |q: &Joints| {
+        let p = model.tcp_pose(q);
+        (p.pos, p.rot)
+    };
+    crate::world::ik::inverse_kinematics(&fk, (target.pos, target.rot), seed)
 }
 
 /// Why a move could not continue.
@@ -259,11 +225,6 @@ impl JointMove {
     /// Duration at full speed (s).
     pub fn duration(&self) -> f64 {
         self.profile.duration()
-    }
-
-    /// The profile on the leading axis.
-    pub fn profile(&self) -> &Trapezoid {
-        &self.profile
     }
 
     /// The joint positions at profile time `t`.
@@ -528,11 +489,6 @@ impl SplineMove {
         (q, qd, qdd)
     }
 
-    /// Duration (s).
-    pub fn duration(&self) -> f64 {
-        self.duration
-    }
-
     /// Advance by `scale` cycles; the next setpoint or `None` when done.
     pub fn next(&mut self, scale: f64) -> Option<Setpoint> {
         if self.done {
@@ -560,7 +516,9 @@ pub fn joint_velocity_for_twist(
     for j in 0..DOF {
         let mut qh = *q;
         qh[j] += H;
-        jac.set_column(j, &(pose_error(&here, &model.tcp_pose(&qh)) / H));
+        let there = model.tcp_pose(&qh);
+        let e = crate::world::ik::pose_error((here.pos, here.rot), (there.pos, there.rot));
+        jac.set_column(j, &(e / H));
     }
     let x = jac.lu().solve(&Vector6::from_column_slice(twist))?;
     let mut qd = [0.0; DOF];

@@ -18,7 +18,7 @@ impl SimRng {
     }
 
     /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
+    pub(crate) fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(0x9e37_79b9_7f4a_7c15);
         let mut z = self.state;
         z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
@@ -27,12 +27,12 @@ impl SimRng {
     }
 
     /// Uniform in [0, 1).
-    pub fn uniform(&mut self) -> f64 {
+    pub(crate) fn uniform(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
     /// Standard normal sample (Box–Muller, the second value of each pair is kept for the next call).
-    pub fn normal(&mut self) -> f64 {
+    pub(crate) fn normal(&mut self) -> f64 {
         if let Some(v) = self.spare.take() {
             return v;
         }
@@ -45,7 +45,7 @@ impl SimRng {
     }
 
     /// Normal sample with standard deviation `sigma` (0 gives exactly 0 without consuming randomness).
-    pub fn gauss(&mut self, sigma: f64) -> f64 {
+    pub(crate) fn gauss(&mut self, sigma: f64) -> f64 {
         if sigma == 0.0 {
             0.0
         } else {

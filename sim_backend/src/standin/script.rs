@@ -1,8 +1,8 @@
 //! The script ports (TCP 30001 primary, 30002 secondary, 30003 real-time): URScript text.
 //!
 //! Programs are recognised by their content and run as emulations of what they do: urcem's control program (its
-//! header, register protocol from `drivers::urscript`), ur_rtde's `rtde_control` script ([`super::ur_rtde`]) and the
-//! UR Client Library's `external_control` ([`super::external_control`], whose sockets to the PC [`serve`] opens).
+//! header, register protocol from `drivers::urscript`), ur_rtde's `rtde_control` script (`ur_rtde`) and the
+//! UR Client Library's `external_control` (`external_control`, whose sockets to the PC [`serve`] opens).
 //! Any other `def` program replaces the running one and stops at once, with the log line "program not supported by
 //! urcem-sim: first line …" (the controller then shows that program STOPPED); a `sec` (secondary) program is
 //! logged and leaves the running program alone. One-line `speedj(...)` / `stopj(a)` commands move the arm as on a
@@ -24,7 +24,7 @@ use super::sim::Shared;
 use super::ur_rtde;
 
 /// Longest script accepted (bytes); more closes the connection.
-pub const MAX_SCRIPT: usize = 1 << 20;
+pub(crate) const MAX_SCRIPT: usize = 1 << 20;
 
 /// What a piece of URScript did.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,7 +48,7 @@ pub enum ScriptOutcome {
 }
 
 /// Parse a one-line motion command: `speedj([6 floats], a[, t])` or `stopj(a)`.
-pub fn parse_motion(line: &str) -> Option<MotionCommand> {
+pub(crate) fn parse_motion(line: &str) -> Option<MotionCommand> {
     let l: String = line.chars().filter(|c| !c.is_whitespace()).collect();
     if let Some(args) = l.strip_prefix("speedj(").and_then(|r| r.strip_suffix(')')) {
         let args = args.strip_prefix('[')?;
@@ -179,7 +179,7 @@ pub fn run_script(ctrl: &mut Controller, text: &str) -> ScriptOutcome {
 /// Splits a byte stream of URScript into complete units: whole `def`/`sec` programs (by block depth) or single
 /// lines outside any program.
 #[derive(Debug, Default)]
-pub struct ScriptSplitter {
+pub(crate) struct ScriptSplitter {
     pending: String,
     program: String,
     depth: i32,

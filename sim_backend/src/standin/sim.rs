@@ -14,7 +14,7 @@ use super::controller::{Controller, Snapshot};
 use super::faults::Faults;
 
 /// Controller cycles kept for late writers (128 ms at 500 Hz).
-pub const RECENT: usize = 64;
+pub(crate) const RECENT: usize = 64;
 
 /// State shared by the tick thread and every server connection.
 #[derive(Debug)]
@@ -77,7 +77,7 @@ impl Shared {
     }
 
     /// Wait until snapshots newer than `after_tick` exist (or `timeout` passes, or shutdown) and append them, oldest
-    /// first, to `out` (at most the last [`RECENT`] cycles: a writer stalled longer skips the rest).
+    /// first, to `out` (at most the last `RECENT` (64) cycles: a writer stalled longer skips the rest).
     pub fn wait_newer(&self, after_tick: u64, timeout: Duration, out: &mut Vec<Arc<Snapshot>>) {
         let guard = self.recent.lock().unwrap_or_else(|e| e.into_inner());
         let (guard, _) = self
@@ -102,10 +102,10 @@ impl Shared {
 }
 
 /// Most missed cycles run back to back after a late wake-up (50 ms at 500 Hz).
-pub const MAX_CATCH_UP: u64 = 25;
+pub(crate) const MAX_CATCH_UP: u64 = 25;
 
 /// Start the tick thread for `pacing` (none for [`Pacing::Manual`]).
-pub fn spawn_ticker(shared: Arc<Shared>, pacing: Pacing) -> Option<JoinHandle<()>> {
+pub(crate) fn spawn_ticker(shared: Arc<Shared>, pacing: Pacing) -> Option<JoinHandle<()>> {
     let period_ns = pacing.tick_period_ns()?;
     Some(
         std::thread::Builder::new()

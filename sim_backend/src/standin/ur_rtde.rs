@@ -459,11 +459,6 @@ impl RtdeControlEmu {
         }
     }
 
-    /// Its parameters.
-    pub fn params(&self) -> &RtdeControlParams {
-        &self.p
-    }
-
     /// A protective stop or pause took the arm: every motion of the program (main loop and threads) is abandoned,
     /// so a resumed program waits for the next command instead of continuing an old one.
     pub fn abort_motion(&mut self, regs: &mut Registers) {

@@ -1,17 +1,20 @@
 //! The simulated arm in a scene from the planner's TOML files (`sim_backend::world`): URDF kinematics for the TCP
-//! pose, the robot's collision capsules against the scene's obstacles and against itself, obstacles moving along
-//! their scripted waypoints, and the push ball's own dynamics (pushed out of penetration by the arm's capsules,
-//! sliding on its support and stopped by Coulomb friction).
+//! pose; contact decided by the truth (`world::truth`: UR's official collision meshes as convex hulls plus the
+//! tool's shapes, not the planner's capsules) against the scene's obstacles and against itself; obstacles moving
+//! along their scripted waypoints; and the push ball's own dynamics (pushed out of penetration by the arm's true
+//! geometry, sliding on its support and stopped by Coulomb friction).
 //!
-//! This is deliberately not the planner's rollout: the ball has momentum and friction here, while the planner's
-//! model is quasi-static.
+//! This is deliberately not the planner's rollout: the geometry is the official one, and the ball has momentum
+//! and friction here, while the planner's model is quasi-static.
+
+use std::sync::Arc;
 
 use glam::{DQuat, DVec3};
 
 use super::arm::Joints;
 use super::model::{ArmModel, Clearance, Pose};
-use crate::world::geometry::{capsule_capsule, capsule_shape, capsule_sphere};
-use crate::world::{Iso, Scene, Shape, WorldCapsule};
+use crate::world::truth::{FAR, Placed, TruthError, TruthModel, TruthReport};
+use crate::world::{Iso, Scene, Shape};
 
 /// Gravity (m/s²).
 const G: f64 = 9.81;
@@ -25,39 +28,70 @@ pub struct TrackedBody {
     pub pose: Pose,
 }
 
+/// One scene body as it really is at a step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrueBody {
+    /// An obstacle (true) or a pushable (false).
+    pub obstacle: bool,
+    /// Index among the scene's obstacles (or pushables).
+    pub index: usize,
+    /// Pose in the robot base frame.
+    pub pose: Iso,
+    /// Velocity, m/s.
+    pub vel: DVec3,
+    /// Smallest signed distance of the robot's true geometry to it, m (≤ 1 m).
+    pub clearance: f64,
+}
+
+/// The truth at one controller step: what the step's contact decision was based on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TruthSample {
+    /// Simulated time, ns.
+    pub time_ns: u64,
+    /// The truth's evaluation.
+    pub report: TruthReport,
+    /// Every scene body: obstacles, then pushables, in scene order.
+    pub bodies: Vec<TrueBody>,
+    /// Names of the truth's robot parts (index = `report`'s part indices).
+    pub part_names: Arc<[String]>,
+    /// Names of the scene bodies, in `bodies` order.
+    pub body_names: Arc<[String]>,
+}
+
 #[derive(Debug, Clone)]
 struct Ball {
     pos: DVec3,
     vel: DVec3,
 }
 
+/// The moving parts of a scene: obstacle poses along their scripts, the balls.
+#[derive(Debug, Clone)]
+struct SceneState {
+    poses: Vec<Iso>,
+    velocities: Vec<DVec3>,
+    balls: Vec<Ball>,
+    /// Coulomb friction coefficient between ball and table.
+    friction: f64,
+    /// Scene time offset: scripted motion runs on simulated time plus this (s).
+    time_offset_s: f64,
+    last_ns: Option<u64>,
+}
+
 /// The scene as the stand-in simulates it.
 #[derive(Debug, Clone)]
 pub struct SceneModel {
     scene: Scene,
-    poses: Vec<Iso>,
-    balls: Vec<Ball>,
-    /// Coulomb friction coefficient between ball and table.
-    pub friction: f64,
-    /// Scene time offset: scripted motion runs on simulated time plus this (s).
-    pub time_offset_s: f64,
-    last_ns: Option<u64>,
-    moving_capsules: Vec<usize>,
-    self_pairs: Vec<(usize, usize)>,
-}
-
-fn closest_on_segment(p: DVec3, a: DVec3, b: DVec3) -> DVec3 {
-    let ab = b - a;
-    let l2 = ab.length_squared();
-    if l2 < 1e-18 {
-        return a;
-    }
-    a + ab * ((p - a).dot(ab) / l2).clamp(0.0, 1.0)
+    truth: TruthModel,
+    st: SceneState,
+    last: Option<TruthSample>,
+    part_names: Arc<[String]>,
+    body_names: Arc<[String]>,
 }
 
 impl SceneModel {
-    /// Simulate `scene` (friction 0.3).
-    pub fn new(scene: Scene) -> Self {
+    /// Simulate `scene` (friction 0.3); its robot's official meshes are loaded for the truth.
+    pub fn new(scene: Scene) -> Result<Self, TruthError> {
+        let truth = TruthModel::new(&scene)?;
         let poses = scene.obstacles.iter().map(|o| o.pose).collect();
         let balls = scene
             .pushables
@@ -67,26 +101,28 @@ impl SceneModel {
                 vel: DVec3::ZERO,
             })
             .collect();
-        let moving_capsules = scene
-            .robot
-            .capsules()
+        let part_names: Arc<[String]> = truth.parts().iter().map(|p| p.name.clone()).collect();
+        let body_names: Arc<[String]> = scene
+            .obstacles
             .iter()
-            .enumerate()
-            .filter(|(_, c)| c.body > 0)
-            .map(|(i, _)| i)
+            .map(|o| o.name.clone())
+            .chain(scene.pushables.iter().map(|p| p.name.clone()))
             .collect();
-        // `self_pairs` are the non-adjacent pairs the world model checks.
-        let self_pairs = scene.robot.self_pairs().to_vec();
-        Self {
+        Ok(Self {
+            st: SceneState {
+                velocities: vec![DVec3::ZERO; scene.obstacles.len()],
+                poses,
+                balls,
+                friction: 0.3,
+                time_offset_s: 0.0,
+                last_ns: None,
+            },
             scene,
-            poses,
-            balls,
-            friction: 0.3,
-            time_offset_s: 0.0,
-            last_ns: None,
-            moving_capsules,
-            self_pairs,
-        }
+            truth,
+            last: None,
+            part_names,
+            body_names,
+        })
     }
 
     /// The scene.
@@ -94,20 +130,25 @@ impl SceneModel {
         &self.scene
     }
 
+    /// The truth model (official meshes and tool shapes).
+    pub fn truth_model(&self) -> &TruthModel {
+        &self.truth
+    }
+
     /// Current position of pushable `i` (m).
     pub fn pushable_position(&self, i: usize) -> Option<DVec3> {
-        self.balls.get(i).map(|b| b.pos)
+        self.st.balls.get(i).map(|b| b.pos)
     }
 
     /// Current pose of obstacle `i`.
     pub fn obstacle_pose(&self, i: usize) -> Option<Iso> {
-        self.poses.get(i).copied()
+        self.st.poses.get(i).copied()
     }
 
     /// Bodies with a mocap name: obstacles and pushables.
     pub fn bodies(&self) -> Vec<TrackedBody> {
         let mut out = Vec::new();
-        for (o, p) in self.scene.obstacles.iter().zip(&self.poses) {
+        for (o, p) in self.scene.obstacles.iter().zip(&self.st.poses) {
             if let Some(name) = &o.mocap_body {
                 out.push(TrackedBody {
                     name: name.clone(),
@@ -118,7 +159,7 @@ impl SceneModel {
                 });
             }
         }
-        for (o, b) in self.scene.pushables.iter().zip(&self.balls) {
+        for (o, b) in self.scene.pushables.iter().zip(&self.st.balls) {
             if let Some(name) = &o.mocap_body {
                 out.push(TrackedBody {
                     name: name.clone(),
@@ -132,34 +173,88 @@ impl SceneModel {
         out
     }
 
-    fn advance(&mut self, capsules: &[WorldCapsule], now_ns: u64) {
-        let t = now_ns as f64 * 1e-9 + self.time_offset_s;
-        for (o, pose) in self.scene.obstacles.iter().zip(self.poses.iter_mut()) {
-            if let Some(m) = &o.motion {
-                pose.pos = m.position_at(t);
-            }
+    fn sample(&self, placed: &Placed, now_ns: u64) -> TruthSample {
+        let centres: Vec<DVec3> = self.st.balls.iter().map(|b| b.pos).collect();
+        let report = self.truth.evaluate(placed, &self.st.poses, &centres);
+        let mut bodies: Vec<TrueBody> = self
+            .st
+            .poses
+            .iter()
+            .zip(&self.st.velocities)
+            .enumerate()
+            .map(|(i, (p, v))| TrueBody {
+                obstacle: true,
+                index: i,
+                pose: *p,
+                vel: *v,
+                clearance: report.per_obstacle.get(i).copied().unwrap_or(FAR),
+            })
+            .collect();
+        for (i, (b, spec)) in self.st.balls.iter().zip(&self.scene.pushables).enumerate() {
+            let clearance = (0..self.truth.parts().len())
+                .map(|k| self.truth.sphere_distance(placed, k, b.pos, spec.radius))
+                .fold(FAR, f64::min);
+            bodies.push(TrueBody {
+                obstacle: false,
+                index: i,
+                pose: Iso::from_pos_quat(b.pos, DQuat::IDENTITY),
+                vel: b.vel,
+                clearance,
+            });
         }
+        TruthSample {
+            time_ns: now_ns,
+            report,
+            bodies,
+            part_names: self.part_names.clone(),
+            body_names: self.body_names.clone(),
+        }
+    }
+}
+
+impl SceneState {
+    /// Moves the scripted obstacles to time `now_ns` and advances the balls, pushed wherever `contacts` (for a
+    /// ball centre and radius: every (depth, unit normal from the robot into the ball) of the robot's geometry)
+    /// reports penetration.
+    fn advance(
+        &mut self,
+        scene: &Scene,
+        contacts: &dyn Fn(DVec3, f64) -> Vec<(f64, DVec3)>,
+        now_ns: u64,
+    ) {
+        let t = now_ns as f64 * 1e-9 + self.time_offset_s;
         let dt = match self.last_ns {
             Some(l) if now_ns > l => (now_ns - l) as f64 * 1e-9,
             _ => 0.0,
         };
+        for ((o, pose), vel) in scene
+            .obstacles
+            .iter()
+            .zip(self.poses.iter_mut())
+            .zip(self.velocities.iter_mut())
+        {
+            if let Some(m) = &o.motion {
+                let p = m.position_at(t);
+                *vel = if dt > 0.0 {
+                    (p - pose.pos) / dt
+                } else {
+                    DVec3::ZERO
+                };
+                pose.pos = p;
+            }
+        }
         self.last_ns = Some(now_ns);
         if dt <= 0.0 {
             return;
         }
         for (bi, ball) in self.balls.iter_mut().enumerate() {
-            let spec = &self.scene.pushables[bi];
+            let spec = &scene.pushables[bi];
             let r = spec.radius;
             let mut push = DVec3::ZERO;
-            for &ci in &self.moving_capsules {
-                let c = &capsules[ci];
-                let d = capsule_sphere(c, ball.pos, r);
-                if d < 0.0 {
-                    let n = ball.pos - closest_on_segment(ball.pos, c.a, c.b);
-                    let nh = DVec3::new(n.x, n.y, 0.0);
-                    if nh.length() > 1e-9 {
-                        push += nh.normalize() * (-d);
-                    }
+            for (depth, n) in contacts(ball.pos, r) {
+                let nh = DVec3::new(n.x, n.y, 0.0);
+                if nh.length() > 1e-9 {
+                    push += nh.normalize() * depth;
                 }
             }
             if push.length() > 0.0 {
@@ -182,7 +277,7 @@ impl SceneModel {
                 ball.pos += ball.vel * dt;
             }
             if let Some(si) = spec.support
-                && let (Some(o), Some(p)) = (self.scene.obstacles.get(si), self.poses.get(si))
+                && let (Some(o), Some(p)) = (scene.obstacles.get(si), self.poses.get(si))
                 && let Shape::Box { half_extents } = o.shape
             {
                 let lo = p.pos - half_extents;
@@ -216,40 +311,47 @@ impl ArmModel for SceneModel {
     }
 
     fn clearance(&mut self, q: &Joints, now_ns: u64) -> Option<Clearance> {
-        let k = self.scene.robot.fk(q);
-        self.advance(&k.capsules, now_ns);
-        let caps = self.scene.robot.capsules();
-        let mut best: Option<(f64, usize, String)> = None;
-        let mut consider = |d: f64, ci: usize, what: &dyn Fn() -> String| {
-            if best.as_ref().is_none_or(|b| d < b.0) {
-                best = Some((d, ci, what()));
-            }
+        let placed = self.truth.place(q);
+        let truth = &self.truth;
+        let contacts = |c: DVec3, r: f64| -> Vec<(f64, DVec3)> {
+            (0..truth.parts().len())
+                .filter_map(|k| truth.sphere_contact(&placed, k, c, r))
+                .collect()
         };
-        for &ci in &self.moving_capsules {
-            let c = &k.capsules[ci];
-            for (o, pose) in self.scene.obstacles.iter().zip(&self.poses) {
-                let d = capsule_shape(c, &o.shape, pose);
-                consider(d, ci, &|| format!("obstacle '{}'", o.name));
-            }
+        self.st.advance(&self.scene, &contacts, now_ns);
+        let sample = self.sample(&placed, now_ns);
+        let parts = &sample.part_names;
+        let obstacle = sample.report.obstacle.map(|n| Clearance {
+            pair: format!(
+                "{} vs obstacle '{}'",
+                parts[n.part], self.scene.obstacles[n.other].name
+            ),
+            distance: n.distance,
+        });
+        let selfc = sample.report.self_contact.map(|n| Clearance {
+            pair: format!("{} vs {} (self)", parts[n.part], parts[n.other]),
+            distance: n.distance,
+        });
+        self.last = Some(sample);
+        match (obstacle, selfc) {
+            (Some(a), Some(b)) => Some(if b.distance < a.distance { b } else { a }),
+            (a, b) => a.or(b),
         }
-        for &(i, j) in &self.self_pairs {
-            let d = capsule_capsule(&k.capsules[i], &k.capsules[j]);
-            consider(d, i, &|| format!("{} (self)", caps[j].name));
-        }
-        best.map(|(distance, ci, other)| Clearance {
-            pair: format!("{} vs {other}", caps[ci].name),
-            distance,
-        })
     }
 
     fn tracked_bodies(&self) -> Vec<TrackedBody> {
         self.bodies()
+    }
+
+    fn truth(&self) -> Option<TruthSample> {
+        self.last.clone()
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::world::geometry::point_segment;
     use std::path::Path;
 
     fn push_scene() -> SceneModel {
@@ -257,7 +359,22 @@ mod tests {
             env!("CARGO_MANIFEST_DIR"),
             "/../config/scenes/push.toml"
         ));
-        SceneModel::new(Scene::load(path).unwrap())
+        SceneModel::new(Scene::load(path).unwrap()).unwrap()
+    }
+
+    /// Contacts of a vertical capsule (segment `a`–`b`, radius `rc`) with a ball.
+    fn capsule_contacts(a: DVec3, b: DVec3, rc: f64) -> impl Fn(DVec3, f64) -> Vec<(f64, DVec3)> {
+        move |c: DVec3, r: f64| {
+            let d = point_segment(c, a, b);
+            let ab = b - a;
+            let t = ((c - a).dot(ab) / ab.length_squared()).clamp(0.0, 1.0);
+            let n = (c - (a + ab * t)).normalize_or(DVec3::X);
+            if d < rc + r {
+                vec![(rc + r - d, n)]
+            } else {
+                vec![]
+            }
+        }
     }
 
     #[test]
@@ -265,27 +382,21 @@ mod tests {
         let mut m = push_scene();
         let b0 = m.pushable_position(0).unwrap();
         let r = m.scene().pushables[0].radius;
-        let n = m.scene().robot.capsules().len();
-        let idx = m.moving_capsules[0];
-        let far = WorldCapsule {
-            a: DVec3::splat(10.0),
-            b: DVec3::splat(10.0),
-            radius: 0.01,
-        };
-        let mut caps = vec![far; n];
-        m.advance(&caps, 0);
+        let scene = m.scene.clone();
+        let none = |_: DVec3, _: f64| Vec::new();
+        m.st.advance(&scene, &none, 0);
         // A vertical capsule sweeping along +x through the ball at 0.2 m/s.
         let mut t = 0u64;
         let mut x = b0.x - r - 0.05;
         for _ in 0..250 {
             t += 2_000_000;
             x += 0.2 * 0.002;
-            caps[idx] = WorldCapsule {
-                a: DVec3::new(x, b0.y, b0.z - 0.05),
-                b: DVec3::new(x, b0.y, b0.z + 0.05),
-                radius: 0.02,
-            };
-            m.advance(&caps, t);
+            let c = capsule_contacts(
+                DVec3::new(x, b0.y, b0.z - 0.05),
+                DVec3::new(x, b0.y, b0.z + 0.05),
+                0.02,
+            );
+            m.st.advance(&scene, &c, t);
         }
         let pushed = m.pushable_position(0).unwrap();
         assert!(pushed.x > b0.x + 0.01, "pushed along +x: {pushed:?}");
@@ -294,11 +405,10 @@ mod tests {
             "in the plane, on the table"
         );
         // Arm gone: the ball slides on and stops within v²/(2μg).
-        caps[idx] = far;
         let mut last = pushed;
         for _ in 0..1000 {
             t += 2_000_000;
-            m.advance(&caps, t);
+            m.st.advance(&scene, &none, t);
             last = m.pushable_position(0).unwrap();
         }
         let slide = last.x - pushed.x;
@@ -307,7 +417,39 @@ mod tests {
             "slide {slide}"
         );
         t += 2_000_000;
-        m.advance(&caps, t);
+        m.st.advance(&scene, &none, t);
         assert_eq!(m.pushable_position(0).unwrap(), last, "at rest");
+    }
+
+    #[test]
+    fn contact_is_decided_on_the_true_geometry_not_the_capsules() {
+        // The start pose of the push scene, the ball moved to touch nothing: the clearance the controller sees is
+        // the truth's (meshes and tool shapes), which is larger than the capsules' (they enclose the meshes).
+        let mut m = push_scene();
+        let q = m.scene().start_q.clone();
+        let q: Joints = std::array::from_fn(|j| q[j]);
+        m.clearance(&q, 0)
+            .expect("a scene with obstacles has a clearance");
+        let s = m.truth().expect("a sample after a step");
+        let near = s.report.obstacle.expect("the table is an obstacle");
+        let k = m.scene().robot.fk(&q);
+        let table = m.scene().obstacle_by_name("table").unwrap();
+        let o = &m.scene().obstacles[table];
+        let capsules = k
+            .capsules
+            .iter()
+            .map(|cap| crate::world::geometry::capsule_shape(cap, &o.shape, &o.pose))
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(near.other, table, "nearest obstacle: {near:?}");
+        assert!(
+            near.distance > capsules,
+            "truth {} vs capsules {capsules}",
+            near.distance
+        );
+        assert_eq!(
+            s.bodies.len(),
+            m.scene().obstacles.len() + m.scene().pushables.len()
+        );
+        assert!((s.bodies[table].clearance - near.distance).abs() < 1e-12);
     }
 }

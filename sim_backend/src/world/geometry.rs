@@ -116,27 +116,8 @@ pub fn capsule_box(c: &WorldCapsule, pose: &Iso, half_extents: DVec3) -> f64 {
     let b = inv.point(c.b);
     // The signed distance to a convex set is convex, so along the segment it has one minimum: golden section.
     let f = |t: f64| point_box_sd(a + (b - a) * t, half_extents);
-    let g = 0.5 * (5f64.sqrt() - 1.0);
-    let (mut lo, mut hi) = (0.0f64, 1.0f64);
-    let mut x1 = hi - g * (hi - lo);
-    let mut x2 = lo + g * (hi - lo);
-    let (mut f1, mut f2) = (f(x1), f(x2));
-    for _ in 0..80 {
-        if f1 < f2 {
-            hi = x2;
-            x2 = x1;
-            f2 = f1;
-            x1 = hi - g * (hi - lo);
-            f1 = f(x1);
-        } else {
-            lo = x1;
-            x1 = x2;
-            f1 = f2;
-            x2 = lo + g * (hi - lo);
-            f2 = f(x2);
-        }
-    }
-    let m = f(0.5 * (lo + hi)).min(f(0.0)).min(f(1.0)).min(f1).min(f2);
+    let g = golden_section(0.0, 1.0, 80, f);
+    let m = f(g.mid()).min(f(0.0)).min(f(1.0)).min(g.f1).min(g.f2);
     m - c.radius
 }
 
@@ -237,4 +218,56 @@ mod tests {
         let d = capsule_plane(&c, &Iso::IDENTITY);
         assert!((d + 0.07).abs() < 1e-12);
     }
+}
+
+/// The bracket a golden-section search ends with: `[lo, hi]` and `f` at its two inner points.
+#[derive(Debug, Clone, Copy)]
+pub struct GoldenBracket {
+    /// Lower end of the final bracket.
+    pub lo: f64,
+    /// Upper end of the final bracket.
+    pub hi: f64,
+    /// `f` at the inner point `lo + (1 − g)(hi − lo)`, g = (√5 − 1)/2.
+    pub f1: f64,
+    /// `f` at the inner point `lo + g(hi − lo)`.
+    pub f2: f64,
+}
+
+impl GoldenBracket {
+    /// The middle of the final bracket: the search's estimate of the minimiser.
+    pub fn mid(&self) -> f64 {
+        0.5 * (self.lo + self.hi)
+    }
+}
+
+/// Golden-section search for the minimum of a unimodal `f` on `[lo, hi]`, `iterations` shrinkings of the bracket
+/// by g = (√5 − 1)/2 each (one evaluation of `f` per iteration). Used for the distance along a segment (convex), and
+/// for the capsule fits' radius (fit-collision, the tool's capsules).
+pub fn golden_section(
+    lo: f64,
+    hi: f64,
+    iterations: usize,
+    f: impl Fn(f64) -> f64,
+) -> GoldenBracket {
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut lo, mut hi) = (lo, hi);
+    let mut x1 = hi - g * (hi - lo);
+    let mut x2 = lo + g * (hi - lo);
+    let (mut f1, mut f2) = (f(x1), f(x2));
+    for _ in 0..iterations {
+        if f1 < f2 {
+            hi = x2;
+            x2 = x1;
+            f2 = f1;
+            x1 = hi - g * (hi - lo);
+            f1 = f(x1);
+        } else {
+            lo = x1;
+            x1 = x2;
+            f1 = f2;
+            x2 = lo + g * (hi - lo);
+            f2 = f(x2);
+        }
+    }
+    GoldenBracket { lo, hi, f1, f2 }
 }

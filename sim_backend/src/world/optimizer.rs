@@ -53,27 +53,20 @@ impl std::str::FromStr for Method {
     }
 }
 
-/// A parameter outside its allowed range.
-#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
-#[error("{key} = {value} is out of range: {allowed}")]
-pub struct ParamError {
-    /// The key inside its section, e.g. `beta`.
-    pub key: &'static str,
-    /// The value given.
-    pub value: f64,
-    /// What is allowed.
-    pub allowed: &'static str,
-}
+use shm_types::ConfigError;
 
-fn check(ok: bool, key: &'static str, value: f64, allowed: &'static str) -> Result<(), ParamError> {
+/// `Ok` if `ok`, else the [`ConfigError`] naming the key inside its section (e.g. `beta`; the scene loader puts
+/// the section and the file on it).
+fn check(
+    ok: bool,
+    key: &'static str,
+    value: f64,
+    allowed: &'static str,
+) -> Result<(), ConfigError> {
     if ok {
         Ok(())
     } else {
-        Err(ParamError {
-            key,
-            value,
-            allowed,
-        })
+        Err(ConfigError::value(key, value, allowed))
     }
 }
 
@@ -109,7 +102,7 @@ impl Default for IcemParams {
 
 impl IcemParams {
     /// Checks every range (the error names the key inside `[planner.icem]`).
-    pub fn check(&self) -> Result<(), ParamError> {
+    pub fn check(&self) -> Result<(), ConfigError> {
         check(
             (0.0..=5.0).contains(&self.beta),
             "beta",
@@ -185,7 +178,7 @@ impl Default for MppiParams {
 
 impl MppiParams {
     /// Checks every range (the error names the key inside `[planner.mppi]`).
-    pub fn check(&self) -> Result<(), ParamError> {
+    pub fn check(&self) -> Result<(), ConfigError> {
         check(
             self.lambda > 0.0 && self.lambda <= 1e6,
             "lambda",
@@ -234,16 +227,16 @@ mod tests {
             beta: f64::NAN,
             ..Default::default()
         };
-        assert_eq!(p.check().unwrap_err().key, "beta");
+        assert_eq!(p.check().unwrap_err().key.as_deref(), Some("beta"));
         let p = IcemParams {
             momentum: 1.0,
             ..Default::default()
         };
-        assert_eq!(p.check().unwrap_err().key, "momentum");
+        assert_eq!(p.check().unwrap_err().key.as_deref(), Some("momentum"));
         let p = MppiParams {
             lambda: 0.0,
             ..Default::default()
         };
-        assert_eq!(p.check().unwrap_err().key, "lambda");
+        assert_eq!(p.check().unwrap_err().key.as_deref(), Some("lambda"));
     }
 }

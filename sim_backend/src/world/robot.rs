@@ -18,6 +18,7 @@ use glam::{DMat3, DQuat, DVec3};
 use serde::Deserialize;
 
 use super::WorldError;
+use super::tool::{Tool, ToolCapsule};
 
 /// A rigid transform in f64: `p_parent = rot · p_child + pos`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -99,84 +100,62 @@ pub struct CapsuleSpec {
     pub name: Option<String>,
 }
 
-/// The tool: which link is the flange, where the TCP is, and the tool's own collision capsules.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
-pub struct ToolConfig {
-    /// The link the TCP offset is expressed in; the chain ends at this link.
-    pub flange_link: String,
-    /// TCP position in the flange link frame, m.
-    #[serde(default)]
-    pub tcp_position: [f64; 3],
-    /// TCP orientation in the flange link frame, unit quaternion (w, x, y, z).
-    #[serde(default = "identity_quat")]
-    pub tcp_orientation: [f64; 4],
-    /// Extra capsules (e.g. the gripper when the URDF has none), in their links' frames.
-    #[serde(default)]
-    pub capsules: Vec<CapsuleSpec>,
-}
-
 fn identity_quat() -> [f64; 4] {
     [1.0, 0.0, 0.0, 0.0]
 }
 
 /// Everything besides the URDF that turns it into a robot model.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct RobotModelConfig {
     /// The link whose frame is the robot base frame (the frame poses are expressed in). Must be rigidly attached
     /// to the URDF root. Default: the URDF root link.
-    #[serde(default)]
     pub base_frame: Option<String>,
     /// Pose of the robot base frame in the world, m and unit quaternion (w, x, y, z). Default identity.
-    #[serde(default)]
     pub base_position: [f64; 3],
     /// See `base_position`.
-    #[serde(default = "identity_quat")]
     pub base_orientation: [f64; 4],
-    /// The tool.
-    pub tool: ToolConfig,
-    /// Ignore the URDF's collision elements and use only `tool.capsules` + `capsules`.
-    #[serde(default)]
+    /// The tool on the flange: TCP, true shapes, planner capsules ([`Tool`]).
+    pub tool: Tool,
+    /// Ignore the URDF's capsule collision elements and use only the tool's capsules + `capsules`.
     pub ignore_urdf_collision: bool,
     /// Extra capsules in link frames.
-    #[serde(default)]
     pub capsules: Vec<CapsuleSpec>,
-    /// Link pairs excluded from self collision, in addition to the default (links of bodies that share a joint,
-    /// and capsule pairs that touch at `reference_q`).
-    #[serde(default)]
+    /// Link pairs excluded from self collision, in addition to those the sampling excludes (see
+    /// [`Robot::self_pairs`]).
     pub self_collision_exclude: Vec<[String; 2]>,
-    /// Joint positions at which touching capsule pairs are excluded from self collision (rad). Default: none.
-    #[serde(default)]
-    pub reference_q: Option<Vec<f64>>,
     /// Override of the joint position limits (rad): `[[lower, upper]; dof]`.
-    #[serde(default)]
     pub position_limits: Option<Vec<[f64; 2]>>,
     /// Override of the joint speed limits (rad/s).
-    #[serde(default)]
     pub velocity_limits: Option<Vec<f64>>,
 }
 
 impl RobotModelConfig {
-    /// A config with the given flange link and TCP offset along its z axis (m), everything else default.
+    /// A config with the given flange link and TCP offset along its z axis (m) and no tool geometry, everything
+    /// else default.
     pub fn with_tool(flange_link: &str, tcp_z: f64) -> Self {
+        Self::with(Tool::bare(flange_link, tcp_z))
+    }
+
+    /// A config with `tool`, everything else default.
+    pub fn with(tool: Tool) -> Self {
         RobotModelConfig {
             base_frame: None,
             base_position: [0.0; 3],
             base_orientation: identity_quat(),
-            tool: ToolConfig {
-                flange_link: flange_link.to_string(),
-                tcp_position: [0.0, 0.0, tcp_z],
-                tcp_orientation: identity_quat(),
-                capsules: Vec::new(),
-            },
+            tool,
             ignore_urdf_collision: false,
             capsules: Vec::new(),
             self_collision_exclude: Vec::new(),
-            reference_q: None,
             position_limits: None,
             velocity_limits: None,
         }
+    }
+
+    /// The shipped UR5e setup: base frame `base` (the controller's), the Robotiq Hand-E on `tool0`.
+    pub fn ur5e_hande() -> Self {
+        let mut c = Self::with(Tool::hande());
+        c.base_frame = Some("base".into());
+        c
     }
 }
 
@@ -217,6 +196,24 @@ pub struct RobotCapsule {
     pub radius: f64,
 }
 
+/// An official collision mesh of a link (URDF `<collision>` with `<mesh>`): the truth's geometry, not the
+/// planner's.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RobotMesh {
+    /// Collision element name (or `<link>_mesh<i>`).
+    pub name: String,
+    /// The URDF link it belongs to.
+    pub link: String,
+    /// Body index (as for [`RobotCapsule::body`]).
+    pub body: usize,
+    /// The mesh file, resolved against the URDF's folder (`package://NAME/...` as `NAME/...` beside or above it).
+    pub path: PathBuf,
+    /// `<mesh scale>`.
+    pub scale: DVec3,
+    /// Mesh frame → body frame.
+    pub origin: Iso,
+}
+
 /// A capsule in the world frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WorldCapsule {
@@ -243,6 +240,95 @@ pub struct Kinematics {
     pub tcp_orientation: DQuat,
 }
 
+/// Configurations sampled (uniformly within the joint limits, from a fixed seed) to decide which capsule pairs
+/// self collision checks.
+pub const SELF_PAIR_SAMPLES: usize = 4000;
+
+/// A capsule pair that never comes closer than this (m) in any sample is never checked: it cannot matter to a
+/// distance capped at the collision margin (0.1 m in every shipped scene).
+pub const SELF_PAIR_REACH: f64 = 0.15;
+
+/// Distances of one capsule pair over the sampled configurations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PairStats {
+    /// Capsule index (into [`Robot::capsules`]).
+    pub a: usize,
+    /// Capsule index, `a < b`.
+    pub b: usize,
+    /// Configurations sampled.
+    pub samples: usize,
+    /// Samples in which the capsules overlap (signed distance < 0).
+    pub overlapping: usize,
+    /// Smallest signed distance seen, m.
+    pub min_distance: f64,
+    /// Largest signed distance seen, m.
+    pub max_distance: f64,
+}
+
+/// Why a capsule pair is or is not checked for self collision.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SelfPairVerdict {
+    /// Checked.
+    Checked,
+    /// Overlapping in every sample: the links overlap structurally (at their joint), so the pair says nothing.
+    AlwaysTouching,
+    /// Never within [`SELF_PAIR_REACH`] in any sample.
+    NeverNear,
+    /// Excluded by `self_collision_exclude`.
+    ExcludedByConfig,
+    /// At the same distance in every sample (within 1 µm): no joint moves one relative to the other's nearest
+    /// feature (e.g. the last wrist's capsule and a tool symmetric about the flange axis), so no plan can change it.
+    FixedDistance,
+}
+
+/// A capsule pair on two bodies and its verdict.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SelfPair {
+    /// The sampled distances.
+    pub stats: PairStats,
+    /// Checked or why not.
+    pub verdict: SelfPairVerdict,
+}
+
+/// A small deterministic generator (SplitMix64) for the configuration samples.
+#[derive(Clone, Debug)]
+pub struct SplitMix(pub u64);
+
+impl SplitMix {
+    /// Next value in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// `filename` of a URDF `<mesh>` as a path: relative names against the URDF's folder; `package://NAME/rest` as
+/// `NAME/rest` in the URDF's folder or the nearest parent folder that has it; `file://` stripped.
+fn resolve_mesh(urdf_dir: &Path, filename: &str) -> PathBuf {
+    if let Some(rest) = filename.strip_prefix("file://") {
+        return PathBuf::from(rest);
+    }
+    if let Some(rest) = filename.strip_prefix("package://") {
+        for dir in urdf_dir.ancestors() {
+            let p = dir.join(rest);
+            if p.is_file() {
+                return p;
+            }
+        }
+        return urdf_dir.join(rest);
+    }
+    let p = Path::new(filename);
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        urdf_dir.join(p)
+    }
+}
+
 /// A serial arm: chain, limits, capsules, TCP, self-collision pairs.
 #[derive(Clone, Debug)]
 pub struct Robot {
@@ -254,6 +340,10 @@ pub struct Robot {
     pos_limits: Vec<[f64; 2]>,
     vel_limits: Vec<f64>,
     capsules: Vec<RobotCapsule>,
+    meshes: Vec<RobotMesh>,
+    tool: Tool,
+    /// Body of the flange link and the flange link's pose in it.
+    flange: (usize, Iso),
     /// TCP in the last body frame.
     tcp: Iso,
     link_names: Vec<String>,
@@ -261,6 +351,8 @@ pub struct Robot {
     link_body: Vec<(usize, Iso)>,
     /// Checked self-collision capsule pairs (i < j).
     self_pairs: Vec<(usize, usize)>,
+    /// Per capsule pair (i < j, not on one body): why it is or is not checked.
+    self_pair_reasons: Vec<SelfPair>,
     /// Excluded body pairs (i < j) by adjacency.
     adjacent_bodies: BTreeSet<(usize, usize)>,
 }
@@ -277,6 +369,9 @@ fn finite3(v: [f64; 3]) -> bool {
 }
 
 /// A unit quaternion from (w, x, y, z), or an error text.
+/// What a (w, x, y, z) quaternion key allows, in the words config errors use.
+pub(crate) const QUAT_ALLOWED: &str = "a unit quaternion (w, x, y, z), norm within 1e-3 of 1";
+
 pub(crate) fn quat_wxyz(q: [f64; 4]) -> Result<DQuat, String> {
     if !q.iter().all(|x| x.is_finite()) {
         return Err(format!("quaternion {q:?} is not finite"));
@@ -554,47 +649,84 @@ impl Robot {
         let world_base = Iso::from_pos_quat(DVec3::from_array(cfg.base_position), base_q);
         let root = world_base.mul(&link_body[base_link].1.inverse());
 
-        // capsules
+        // capsules (the planner's model) and meshes (the truth's), from the URDF's collision elements
         let mut capsules = Vec::new();
-        if !cfg.ignore_urdf_collision {
-            for (li, l) in urdf.links.iter().enumerate() {
-                for (ci, c) in l.collision.iter().enumerate() {
-                    let o = Iso::from_xyz_rpy(c.origin.xyz.0, c.origin.rpy.0);
-                    let (half, r) = match &c.geometry {
-                        urdf_rs::Geometry::Cylinder { radius, length }
-                        | urdf_rs::Geometry::Capsule { radius, length } => (0.5 * length, *radius),
-                        urdf_rs::Geometry::Sphere { radius } => (0.0, *radius),
-                        other => {
-                            tracing::warn!(link = %l.name, ?other, "collision geometry is not a capsule; skipped");
-                            continue;
+        let mut meshes = Vec::new();
+        let urdf_dir = source.parent().unwrap_or(Path::new("."));
+        for (li, l) in urdf.links.iter().enumerate() {
+            for (ci, c) in l.collision.iter().enumerate() {
+                let o = Iso::from_xyz_rpy(c.origin.xyz.0, c.origin.rpy.0);
+                let (body, bt) = link_body[li];
+                let (half, r) = match &c.geometry {
+                    urdf_rs::Geometry::Cylinder { radius, length }
+                    | urdf_rs::Geometry::Capsule { radius, length } => (0.5 * length, *radius),
+                    urdf_rs::Geometry::Sphere { radius } => (0.0, *radius),
+                    urdf_rs::Geometry::Mesh { filename, scale } => {
+                        let scale = scale.map_or(DVec3::ONE, |s| DVec3::from_array(s.0));
+                        if !(scale.is_finite() && scale.min_element() > 0.0) {
+                            return Err(bad(
+                                source,
+                                format!("link `{}` collision {ci}: mesh scale must be > 0", l.name),
+                            ));
                         }
-                    };
-                    if !(half.is_finite() && half >= 0.0 && r.is_finite() && r > 0.0) {
-                        return Err(bad(
-                            source,
-                            format!("link `{}` collision {ci}: bad radius/length", l.name),
-                        ));
+                        meshes.push(RobotMesh {
+                            name: c
+                                .name
+                                .clone()
+                                .unwrap_or_else(|| format!("{}_mesh{ci}", l.name)),
+                            link: l.name.clone(),
+                            body,
+                            path: resolve_mesh(urdf_dir, filename),
+                            scale,
+                            origin: bt.mul(&o),
+                        });
+                        continue;
                     }
-                    let (body, bt) = link_body[li];
-                    let t = bt.mul(&o);
-                    capsules.push(RobotCapsule {
-                        name: c.name.clone().unwrap_or_else(|| format!("{}_{ci}", l.name)),
-                        link: l.name.clone(),
-                        body,
-                        a: t.point(DVec3::new(0.0, 0.0, -half)),
-                        b: t.point(DVec3::new(0.0, 0.0, half)),
-                        radius: r,
-                    });
+                    other => {
+                        tracing::warn!(link = %l.name, ?other, "collision geometry is neither a capsule nor a mesh; skipped");
+                        continue;
+                    }
+                };
+                if cfg.ignore_urdf_collision {
+                    continue;
                 }
+                if !(half.is_finite() && half >= 0.0 && r.is_finite() && r > 0.0) {
+                    return Err(bad(
+                        source,
+                        format!("link `{}` collision {ci}: bad radius/length", l.name),
+                    ));
+                }
+                let t = bt.mul(&o);
+                capsules.push(RobotCapsule {
+                    name: c.name.clone().unwrap_or_else(|| format!("{}_{ci}", l.name)),
+                    link: l.name.clone(),
+                    body,
+                    a: t.point(DVec3::new(0.0, 0.0, -half)),
+                    b: t.point(DVec3::new(0.0, 0.0, half)),
+                    radius: r,
+                });
             }
         }
-        for (ci, c) in cfg
-            .tool
-            .capsules
-            .iter()
-            .chain(cfg.capsules.iter())
-            .enumerate()
-        {
+        let (fb, ft) = link_body[flange];
+        debug_assert_eq!(fb, dof);
+        for (ci, c) in cfg.tool.capsules.iter().enumerate() {
+            let ToolCapsule { a, b, radius } = *c;
+            if !(a.is_finite() && b.is_finite() && radius.is_finite() && radius > 0.0) {
+                return Err(bad(
+                    source,
+                    format!("tool capsule {ci}: a, b must be finite and radius > 0"),
+                ));
+            }
+            capsules.push(RobotCapsule {
+                name: format!("tool{ci}"),
+                link: cfg.tool.flange_link.clone(),
+                body: fb,
+                a: ft.point(a),
+                b: ft.point(b),
+                radius,
+            });
+        }
+        for (ci, c) in cfg.capsules.iter().enumerate() {
             let li = *link_idx.get(c.link.as_str()).ok_or_else(|| {
                 bad(
                     source,
@@ -625,17 +757,11 @@ impl Robot {
         }
 
         // TCP
-        if !finite3(cfg.tool.tcp_position) {
-            return Err(bad(source, "tool.tcp_position is not finite"));
+        let t = &cfg.tool.tcp;
+        if !(t.pos.is_finite() && t.rot.is_finite()) {
+            return Err(bad(source, "tool TCP is not finite"));
         }
-        let tq = quat_wxyz(cfg.tool.tcp_orientation)
-            .map_err(|e| bad(source, format!("tool.tcp_orientation: {e}")))?;
-        let (fb, ft) = link_body[flange];
-        debug_assert_eq!(fb, dof);
-        let tcp = ft.mul(&Iso::from_pos_quat(
-            DVec3::from_array(cfg.tool.tcp_position),
-            tq,
-        ));
+        let tcp = ft.mul(t);
 
         // adjacency: bodies sharing a joint
         let mut adjacent_bodies = BTreeSet::new();
@@ -650,10 +776,14 @@ impl Robot {
             pos_limits,
             vel_limits,
             capsules,
+            meshes,
+            tool: cfg.tool.clone(),
+            flange: (fb, ft),
             tcp,
             link_names: link_names.clone(),
             link_body,
             self_pairs: Vec::new(),
+            self_pair_reasons: Vec::new(),
             adjacent_bodies,
         };
 
@@ -671,42 +801,24 @@ impl Robot {
             excluded_links.insert((x.clone(), y.clone()));
             excluded_links.insert((y.clone(), x.clone()));
         }
-        let touching: BTreeSet<(usize, usize)> = match &cfg.reference_q {
-            None => BTreeSet::new(),
-            Some(q) => {
-                if q.len() != dof {
-                    return Err(bad(
-                        source,
-                        format!("reference_q has {} entries, the chain has {dof}", q.len()),
-                    ));
-                }
-                let k = robot.fk(q);
-                let mut t = BTreeSet::new();
-                for i in 0..k.capsules.len() {
-                    for j in i + 1..k.capsules.len() {
-                        if super::geometry::capsule_capsule(&k.capsules[i], &k.capsules[j]) <= 0.0 {
-                            t.insert((i, j));
-                        }
-                    }
-                }
-                t
-            }
-        };
-        let n = robot.capsules.len();
-        for i in 0..n {
-            for j in i + 1..n {
-                let (ci, cj) = (&robot.capsules[i], &robot.capsules[j]);
-                let (bi, bj) = (ci.body.min(cj.body), ci.body.max(cj.body));
-                if bi == bj || robot.adjacent_bodies.contains(&(bi, bj)) {
-                    continue;
-                }
-                if excluded_links.contains(&(ci.link.clone(), cj.link.clone()))
-                    || touching.contains(&(i, j))
-                {
-                    continue;
-                }
-                robot.self_pairs.push((i, j));
-            }
+        let stats = robot.sample_capsule_pairs(SELF_PAIR_SAMPLES);
+        for st in stats {
+            let (ci, cj) = (&robot.capsules[st.a], &robot.capsules[st.b]);
+            let verdict = if excluded_links.contains(&(ci.link.clone(), cj.link.clone())) {
+                SelfPairVerdict::ExcludedByConfig
+            } else if st.overlapping == st.samples {
+                SelfPairVerdict::AlwaysTouching
+            } else if st.max_distance - st.min_distance < 1e-6 {
+                SelfPairVerdict::FixedDistance
+            } else if st.min_distance > SELF_PAIR_REACH {
+                SelfPairVerdict::NeverNear
+            } else {
+                robot.self_pairs.push((st.a, st.b));
+                SelfPairVerdict::Checked
+            };
+            robot
+                .self_pair_reasons
+                .push(SelfPair { stats: st, verdict });
         }
         Ok(robot)
     }
@@ -766,13 +878,83 @@ impl Robot {
         &self.self_pairs
     }
 
-    /// Whether two bodies share a joint (excluded from self collision).
+    /// Every capsule pair on two bodies with its sampled distances and verdict.
+    pub fn self_pair_reasons(&self) -> &[SelfPair] {
+        &self.self_pair_reasons
+    }
+
+    /// The official collision meshes (URDF `<mesh>` collision elements).
+    pub fn meshes(&self) -> &[RobotMesh] {
+        &self.meshes
+    }
+
+    /// The tool on the flange.
+    pub fn tool(&self) -> &Tool {
+        &self.tool
+    }
+
+    /// Body index of the flange link and the flange link's pose in that body's frame.
+    pub fn flange_in_body(&self) -> (usize, &Iso) {
+        (self.flange.0, &self.flange.1)
+    }
+
+    /// Uniform random joint positions within the limits (continuous joints within ±π), from `rng`.
+    pub fn random_q(&self, rng: &mut SplitMix) -> Vec<f64> {
+        self.pos_limits
+            .iter()
+            .map(|l| {
+                let (lo, hi) = (
+                    l[0].max(-std::f64::consts::PI * 2.0),
+                    l[1].min(std::f64::consts::PI * 2.0),
+                );
+                lo + (hi - lo) * rng.next_f64()
+            })
+            .collect()
+    }
+
+    /// Signed distances of every capsule pair on two different bodies over `n` configurations drawn uniformly
+    /// within the joint limits from a fixed seed.
+    pub fn sample_capsule_pairs(&self, n: usize) -> Vec<PairStats> {
+        let mut rng = SplitMix(0x5e1f_c011_1510_0001);
+        let nc = self.capsules.len();
+        let mut stats: Vec<PairStats> = Vec::new();
+        for i in 0..nc {
+            for j in i + 1..nc {
+                if self.capsules[i].body != self.capsules[j].body {
+                    stats.push(PairStats {
+                        a: i,
+                        b: j,
+                        samples: 0,
+                        overlapping: 0,
+                        min_distance: f64::INFINITY,
+                        max_distance: f64::NEG_INFINITY,
+                    });
+                }
+            }
+        }
+        for _ in 0..n {
+            let q = self.random_q(&mut rng);
+            let k = self.fk(&q);
+            for st in &mut stats {
+                let d = super::geometry::capsule_capsule(&k.capsules[st.a], &k.capsules[st.b]);
+                st.samples += 1;
+                if d < 0.0 {
+                    st.overlapping += 1;
+                }
+                st.min_distance = st.min_distance.min(d);
+                st.max_distance = st.max_distance.max(d);
+            }
+        }
+        stats
+    }
+
+    /// Whether two bodies share a joint.
     pub fn bodies_adjacent(&self, a: usize, b: usize) -> bool {
         self.adjacent_bodies.contains(&(a.min(b), a.max(b)))
     }
 
-    /// Whether a capsule pair is excluded from self collision (same or adjacent body, config, or touching at the
-    /// reference pose).
+    /// Whether a capsule pair is excluded from self collision (same body, or excluded by the sampling or the
+    /// config: see [`Robot::self_pair_reasons`]).
     pub fn self_pair_excluded(&self, i: usize, j: usize) -> bool {
         !self.self_pairs.contains(&(i.min(j), i.max(j)))
     }

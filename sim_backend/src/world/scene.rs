@@ -9,40 +9,28 @@ use std::path::{Path, PathBuf};
 
 use glam::{DQuat, DVec3};
 use serde::Deserialize;
+use shm_types::ConfigError;
 
 use super::geometry::Shape;
 use super::optimizer::{IcemParams, Method, MppiParams};
-use super::robot::{CapsuleSpec, Iso, Robot, RobotModelConfig, ToolConfig, quat_wxyz};
+use super::robot::{CapsuleSpec, Iso, QUAT_ALLOWED, Robot, RobotModelConfig, quat_wxyz};
+use super::tool::ToolSection;
 
 /// A scene file that cannot be used.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum SceneError {
-    /// The file cannot be read.
-    #[error("scene {file}: cannot read: {source}")]
-    Io {
+    /// The file cannot be read, is not TOML, does not match the schema (unknown key, missing key, wrong type) or
+    /// has a value out of range: file, key, what was found, what is allowed.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The tool description file `[robot.tool] description` names is unusable (`source` names that file).
+    #[error("{file}: key `robot.tool`: {source}")]
+    Tool {
         /// The scene file.
         file: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
-    },
-    /// TOML syntax, an unknown key, a missing key or a wrong type (toml's message names the key and line).
-    #[error("scene {file}: {message}")]
-    Parse {
-        /// The scene file.
-        file: PathBuf,
-        /// What toml says, including the key and the allowed keys.
-        message: String,
-    },
-    /// A value out of range.
-    #[error("scene {file}: `{key}`: {what}")]
-    Invalid {
-        /// The scene file.
-        file: PathBuf,
-        /// Dotted key, e.g. `obstacles[1].radius`.
-        key: String,
-        /// What is wrong and what is allowed.
-        what: String,
+        /// The description file's error.
+        source: ConfigError,
     },
     /// The robot description referenced by the scene is unusable.
     #[error("scene {file}: robot: {source}")]
@@ -52,6 +40,16 @@ pub enum SceneError {
         /// The robot error.
         source: super::WorldError,
     },
+}
+
+impl SceneError {
+    /// The config error (file, key, allowed), if this is one.
+    pub fn config(&self) -> Option<&ConfigError> {
+        match self {
+            SceneError::Config(e) | SceneError::Tool { source: e, .. } => Some(e),
+            SceneError::Robot { .. } => None,
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------------------------------
@@ -89,15 +87,13 @@ struct RobotSection {
     base_position: [f64; 3],
     #[serde(default = "identity_q", deserialize_with = "shm_types::exact::array")]
     base_orientation: [f64; 4],
-    tool: ToolConfig,
+    tool: ToolSection,
     #[serde(default)]
     ignore_urdf_collision: bool,
     #[serde(default)]
     capsules: Vec<CapsuleSpec>,
     #[serde(default)]
     self_collision_exclude: Vec<[String; 2]>,
-    #[serde(default)]
-    reference_q: Option<Vec<f64>>,
     #[serde(default)]
     position_limits: Option<Vec<[f64; 2]>>,
     #[serde(default)]
@@ -111,8 +107,24 @@ struct CollisionFile {
     margin: f64,
     #[serde(default = "default_inflation")]
     invalid_inflation: f64,
+    #[serde(default = "default_safety")]
+    safety_distance: f64,
+    #[serde(default = "default_self_safety")]
+    self_safety_distance: f64,
     #[serde(default)]
     padding: f64,
+}
+
+impl Default for CollisionFile {
+    fn default() -> Self {
+        CollisionFile {
+            margin: default_margin(),
+            invalid_inflation: default_inflation(),
+            safety_distance: default_safety(),
+            self_safety_distance: default_self_safety(),
+            padding: 0.0,
+        }
+    }
 }
 
 fn default_margin() -> f64 {
@@ -121,6 +133,20 @@ fn default_margin() -> f64 {
 fn default_inflation() -> f64 {
     0.1
 }
+fn default_safety() -> f64 {
+    DEFAULT_SAFETY_DISTANCE
+}
+fn default_self_safety() -> f64 {
+    DEFAULT_SELF_SAFETY_DISTANCE
+}
+
+/// Default `[collision] safety_distance`, m: the clearance plans keep from every obstacle.
+pub const DEFAULT_SAFETY_DISTANCE: f64 = 0.02;
+
+/// Default `[collision] self_safety_distance`, m: the clearance plans keep between the arm's own links. Smaller
+/// than the obstacle distance: the arm's pose is measured by its encoders (µrad), not by a camera, so only the
+/// capsule fit and the tracking error separate plan from reality.
+pub const DEFAULT_SELF_SAFETY_DISTANCE: f64 = 0.01;
 
 #[derive(Debug, Deserialize, Clone, Copy, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
@@ -253,7 +279,7 @@ pub enum TaskKind {
     Push,
 }
 
-/// CEM and trajectory parameters (DESIGN §5).
+/// CEM and trajectory parameters (the thesis' CEM over Bernstein trajectories; ARCHITECTURE.md "Optimizers").
 #[derive(Clone, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PlannerParams {
@@ -348,11 +374,29 @@ pub struct Weights {
 pub struct CollisionConfig {
     /// Signed distances are capped at this margin, m.
     pub margin: f64,
-    /// An obstacle whose mocap body is invalid is inflated by this much, m.
+    /// An obstacle whose mocap body is invalid is inflated by this much (on top of the rest), m.
     pub invalid_inflation: f64,
-    /// Safety distance: every obstacle is inflated by this much in the planner's world model, so the collision
-    /// cost keeps the arm this far from the measured geometry, m (0 = none).
+    /// The clearance plans keep from every obstacle, static or tracked, m: the planner's world model inflates
+    /// every obstacle (and every pushable whose contact counts as a collision) by it, so its collision term
+    /// treats clearance below it as contact.
+    pub safety_distance: f64,
+    /// The clearance plans keep between the arm's own (non-adjacent) links, m.
+    pub self_safety_distance: f64,
+    /// Extra inflation of tracked (mocap) obstacles, on top of the safety distance, m: room for their measurement
+    /// and prediction errors (0 = none).
     pub padding: f64,
+}
+
+impl CollisionConfig {
+    /// How far plans keep from obstacle `o` (m): the safety distance, plus the padding when it is tracked.
+    pub fn keep_out(&self, o: &Obstacle) -> f64 {
+        self.safety_distance
+            + if o.mocap_body.is_some() {
+                self.padding
+            } else {
+                0.0
+            }
+    }
 }
 
 /// A pose target for the TCP.
@@ -522,60 +566,74 @@ pub struct Scene {
     pub weights: Weights,
 }
 
-struct V<'a> {
-    file: &'a Path,
+/// The value checks of one world file (a scene here, a tool in [`super::tool`]): each failure is a
+/// [`ConfigError`] naming the file and the key, as the caller's error type.
+pub(crate) struct V<'a> {
+    pub(crate) file: &'a Path,
 }
 
 impl V<'_> {
-    fn err(&self, key: impl Into<String>, what: impl Into<String>) -> SceneError {
-        SceneError::Invalid {
-            file: self.file.to_path_buf(),
-            key: key.into(),
-            what: what.into(),
-        }
+    /// `key` = `found` is not allowed; `allowed` is.
+    pub(crate) fn err<E: From<ConfigError>>(
+        &self,
+        key: impl Into<String>,
+        found: impl std::fmt::Display,
+        allowed: impl Into<String>,
+    ) -> E {
+        ConfigError::value(key, found, allowed)
+            .in_file(self.file)
+            .into()
+    }
+    /// `key` is required (here: for this kind), and `allowed` says what it may be.
+    pub(crate) fn missing<E: From<ConfigError>>(
+        &self,
+        key: impl Into<String>,
+        allowed: impl Into<String>,
+    ) -> E {
+        ConfigError::missing(key, allowed).in_file(self.file).into()
     }
     fn finite(&self, key: &str, x: f64) -> Result<f64, SceneError> {
         if x.is_finite() {
             Ok(x)
         } else {
-            Err(self.err(key, format!("must be a finite number (got {x})")))
+            Err(self.err(key, x, "a finite number"))
         }
     }
     fn range(&self, key: &str, x: f64, lo: f64, hi: f64) -> Result<f64, SceneError> {
         if x.is_finite() && x >= lo && x <= hi {
             Ok(x)
         } else {
-            Err(self.err(key, format!("must be in [{lo}, {hi}] (got {x})")))
+            Err(self.err(key, x, format!("[{lo}, {hi}]")))
         }
     }
     fn positive(&self, key: &str, x: f64) -> Result<f64, SceneError> {
         if x.is_finite() && x > 0.0 {
             Ok(x)
         } else {
-            Err(self.err(key, format!("must be > 0 (got {x})")))
+            Err(self.err(key, x, "> 0"))
         }
     }
     fn vec3(&self, key: &str, v: [f64; 3]) -> Result<DVec3, SceneError> {
         if v.iter().all(|x| x.is_finite()) {
             Ok(DVec3::from_array(v))
         } else {
-            Err(self.err(key, format!("must be 3 finite numbers in m (got {v:?})")))
+            Err(self.err(key, format!("{v:?}"), "3 finite numbers in m"))
         }
     }
     fn quat(&self, key: &str, q: [f64; 4]) -> Result<DQuat, SceneError> {
-        quat_wxyz(q).map_err(|e| self.err(key, e))
+        quat_wxyz(q).map_err(|e| self.err(key, e, QUAT_ALLOWED))
     }
     fn count(&self, key: &str, n: usize, lo: usize, hi: usize) -> Result<usize, SceneError> {
         if (lo..=hi).contains(&n) {
             Ok(n)
         } else {
-            Err(self.err(key, format!("must be in {lo}..={hi} (got {n})")))
+            Err(self.err(key, n, format!("{lo}..={hi}")))
         }
     }
 }
 
-/// Where the repository's `assets/` directory is (for URDF paths that are not relative to the scene file).
-fn repo_assets() -> PathBuf {
+/// Where the repository's `assets/` directory is (for URDF and tool paths that are not relative to the scene file).
+pub fn repo_assets() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("..")
         .join("assets")
@@ -584,19 +642,13 @@ fn repo_assets() -> PathBuf {
 impl Scene {
     /// Reads, parses and validates a scene file (and loads its URDF).
     pub fn load(path: &Path) -> Result<Scene, SceneError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SceneError::Io {
-            file: path.to_path_buf(),
-            source,
-        })?;
+        let text = shm_types::config_error::read(path)?;
         Self::from_toml_str(&text, path)
     }
 
     /// Parses and validates scene text; `path` is used for errors and for resolving the URDF path.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Scene, SceneError> {
-        let f: SceneFile = toml::from_str(text).map_err(|e| SceneError::Parse {
-            file: path.to_path_buf(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let f: SceneFile = shm_types::config_error::parse_toml(Some(path), text)?;
         let v = V { file: path };
         for (key, n, max) in [
             ("obstacles", f.obstacles.len(), MAX_OBSTACLES),
@@ -607,7 +659,8 @@ impl Scene {
             if n > max {
                 return Err(v.err(
                     key,
-                    format!("{n} entries: at most {max} (the planner must plan in real time)"),
+                    format!("{n} entries"),
+                    format!("at most {max} (the planner must plan in real time)"),
                 ));
             }
         }
@@ -623,10 +676,8 @@ impl Scene {
         if bodies > shm_types::MAX_BODIES {
             return Err(v.err(
                 "mocap_body",
-                format!(
-                    "{bodies} obstacles and pushables are tracked by mocap: at most {} (one MocapFrame)",
-                    shm_types::MAX_BODIES
-                ),
+                format!("{bodies} obstacles and pushables tracked by mocap"),
+                format!("at most {} (one MocapFrame)", shm_types::MAX_BODIES),
             ));
         }
         for (i, o) in f.obstacles.iter().enumerate() {
@@ -635,7 +686,8 @@ impl Scene {
             {
                 return Err(v.err(
                     format!("obstacles[{i}].motion.waypoints"),
-                    format!("{} waypoints: at most {MAX_WAYPOINTS}", m.waypoints.len()),
+                    format!("{} waypoints", m.waypoints.len()),
+                    format!("at most {MAX_WAYPOINTS}"),
                 ));
             }
         }
@@ -653,29 +705,39 @@ impl Scene {
             .find(|p| p.is_file())
             .cloned()
             .ok_or_else(|| {
-                v.err(
+                v.err::<SceneError>(
                     "robot.urdf",
                     format!(
-                        "no such file: tried {}",
+                        "no such file (tried {})",
                         candidates
                             .iter()
                             .map(|p| p.display().to_string())
                             .collect::<Vec<_>>()
                             .join(", ")
                     ),
+                    "a URDF file, relative to the scene or to assets/",
                 )
             })?;
         let r = &f.robot;
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let tool = r.tool.resolve(path, dir, &repo_assets()).map_err(|e| {
+            if e.file.as_deref() == Some(path) {
+                SceneError::Config(e)
+            } else {
+                SceneError::Tool {
+                    file: path.to_path_buf(),
+                    source: e,
+                }
+            }
+        })?;
         let model = RobotModelConfig {
             base_frame: r.base_frame.clone(),
             base_position: r.base_position,
             base_orientation: r.base_orientation,
-            tool: r.tool.clone(),
+            tool,
             ignore_urdf_collision: r.ignore_urdf_collision,
             capsules: r.capsules.clone(),
             self_collision_exclude: r.self_collision_exclude.clone(),
-            // pairs touching at the start pose are excluded from self collision by default
-            reference_q: Some(r.reference_q.clone().unwrap_or_else(|| r.start_q.clone())),
             position_limits: r.position_limits.clone(),
             velocity_limits: r.velocity_limits.clone(),
         };
@@ -688,7 +750,8 @@ impl Scene {
         if f.robot.start_q.len() != dof {
             return Err(v.err(
                 "robot.start_q",
-                format!("must have {dof} entries (got {})", f.robot.start_q.len()),
+                format!("{} entries", f.robot.start_q.len()),
+                format!("{dof} entries (one per joint)"),
             ));
         }
         for (i, (q, l)) in f
@@ -702,11 +765,7 @@ impl Scene {
         }
 
         // collision
-        let c = f.collision.unwrap_or(CollisionFile {
-            margin: default_margin(),
-            invalid_inflation: default_inflation(),
-            padding: 0.0,
-        });
+        let c = f.collision.unwrap_or_default();
         let collision = CollisionConfig {
             margin: v.range("collision.margin", c.margin, 1e-3, 10.0)?,
             invalid_inflation: v.range(
@@ -714,6 +773,13 @@ impl Scene {
                 c.invalid_inflation,
                 0.0,
                 10.0,
+            )?,
+            safety_distance: v.range("collision.safety_distance", c.safety_distance, 0.0, 0.5)?,
+            self_safety_distance: v.range(
+                "collision.self_safety_distance",
+                c.self_safety_distance,
+                0.0,
+                0.5,
             )?,
             padding: v.range("collision.padding", c.padding, 0.0, 0.5)?,
         };
@@ -725,7 +791,8 @@ impl Scene {
             if o.name.is_empty() || obstacles.iter().any(|x: &Obstacle| x.name == o.name) {
                 return Err(v.err(
                     k("name"),
-                    format!("must be non-empty and unique (got `{}`)", o.name),
+                    format!("`{}`", o.name),
+                    "a non-empty name no other obstacle has",
                 ));
             }
             let pos = v.vec3(&k("position"), o.position)?;
@@ -733,12 +800,21 @@ impl Scene {
             let need_r = |r: Option<f64>| -> Result<f64, SceneError> {
                 v.positive(
                     &k("radius"),
-                    r.ok_or_else(|| v.err(k("radius"), "required for this kind (m, > 0)"))?,
+                    r.ok_or_else(|| {
+                        v.missing::<SceneError>(
+                            k("radius"),
+                            "a radius in m, > 0 (required for this kind)",
+                        )
+                    })?,
                 )
             };
             let forbid = |name: &str, present: bool| -> Result<(), SceneError> {
                 if present {
-                    Err(v.err(k(name), format!("not allowed for kind {:?}", o.kind)))
+                    Err(v.err(
+                        k(name),
+                        "a value",
+                        format!("nothing: not allowed for kind {:?}", o.kind),
+                    ))
                 } else {
                     Ok(())
                 }
@@ -755,7 +831,10 @@ impl Scene {
                     forbid("radius", o.radius.is_some())?;
                     forbid("length", o.length.is_some())?;
                     let h = o.half_extents.ok_or_else(|| {
-                        v.err(k("half_extents"), "required for a box (3 numbers, m, > 0)")
+                        v.missing::<SceneError>(
+                            k("half_extents"),
+                            "3 numbers in m, > 0 (required for a box)",
+                        )
                     })?;
                     for (j, x) in h.iter().enumerate() {
                         v.positive(&format!("obstacles[{i}].half_extents[{j}]"), *x)?;
@@ -766,9 +845,12 @@ impl Scene {
                 }
                 ShapeKind::Capsule => {
                     forbid("half_extents", o.half_extents.is_some())?;
-                    let len = o
-                        .length
-                        .ok_or_else(|| v.err(k("length"), "required for a capsule (m, >= 0)"))?;
+                    let len = o.length.ok_or_else(|| {
+                        v.missing::<SceneError>(
+                            k("length"),
+                            "a length in m, >= 0 (required for a capsule)",
+                        )
+                    })?;
                     let len = v.range(&k("length"), len, 0.0, 100.0)?;
                     Shape::Capsule {
                         half_length: 0.5 * len,
@@ -786,7 +868,7 @@ impl Scene {
                 None => None,
                 Some(m) => {
                     if m.waypoints.is_empty() {
-                        return Err(v.err(k("motion.waypoints"), "needs at least one waypoint"));
+                        return Err(v.err(k("motion.waypoints"), "none", "at least one waypoint"));
                     }
                     let mut w = Vec::new();
                     for (j, p) in m.waypoints.iter().enumerate() {
@@ -801,10 +883,8 @@ impl Scene {
                             if t <= prev.t {
                                 return Err(v.err(
                                     format!("obstacles[{i}].motion.waypoints[{j}].t"),
-                                    format!(
-                                        "times must increase strictly (got {t} after {})",
-                                        prev.t
-                                    ),
+                                    format!("{t} after {}", prev.t),
+                                    "times that increase strictly",
                                 ));
                             }
                         }
@@ -825,14 +905,15 @@ impl Scene {
                 (Some(_), None, _) => {
                     return Err(v.err(
                         k("on_mocap_loss"),
-                        "applies only to an obstacle with a `mocap_body`",
+                        "a value on an obstacle without a `mocap_body`",
+                        "only on an obstacle with a `mocap_body`",
                     ));
                 }
                 (Some(MocapLoss::Inflate), Some(_), Some(_)) => {
                     return Err(v.err(
                         k("on_mocap_loss"),
-                        "`inflate` is only for obstacles that do not move; this one has a `motion` script \
-                         (allowed: `stop`)",
+                        "`inflate` on an obstacle with a `motion` script",
+                        "`stop` (`inflate` is only for obstacles that do not move)",
                     ));
                 }
                 (Some(l), Some(_), _) => l,
@@ -854,20 +935,26 @@ impl Scene {
             if p.name.is_empty() || pushables.iter().any(|x: &Pushable| x.name == p.name) {
                 return Err(v.err(
                     k("name"),
-                    format!("must be non-empty and unique (got `{}`)", p.name),
+                    format!("`{}`", p.name),
+                    "a non-empty name no other pushable has",
                 ));
             }
             let support = match &p.support {
                 None => None,
                 Some(s) => {
                     let idx = obstacles.iter().position(|o| &o.name == s).ok_or_else(|| {
-                        v.err(
+                        v.err::<SceneError>(
                             k("support"),
-                            format!("`{s}` is not the name of an obstacle"),
+                            format!("`{s}` (no obstacle has this name)"),
+                            "the name of a box obstacle",
                         )
                     })?;
                     if !matches!(obstacles[idx].shape, Shape::Box { .. }) {
-                        return Err(v.err(k("support"), format!("`{s}` must be a box")));
+                        return Err(v.err(
+                            k("support"),
+                            format!("`{s}` (not a box)"),
+                            "the name of a box obstacle",
+                        ));
                     }
                     Some(idx)
                 }
@@ -895,7 +982,8 @@ impl Scene {
                     if q.len() != dof {
                         return Err(v.err(
                             k("from_q"),
-                            format!("must have {dof} entries (got {})", q.len()),
+                            format!("{} entries", q.len()),
+                            format!("{dof} entries (one per joint)"),
                         ));
                     }
                     for (j, x) in q.iter().enumerate() {
@@ -907,7 +995,8 @@ impl Scene {
                 _ => {
                     return Err(v.err(
                         format!("goals[{i}]"),
-                        "give either `position` and `orientation`, or `from_q`",
+                        "another combination of `position`, `orientation` and `from_q`",
+                        "either `position` and `orientation`, or `from_q`",
                     ));
                 }
             };
@@ -929,22 +1018,27 @@ impl Scene {
         let push = match t.kind {
             TaskKind::Push => {
                 let name = t.object.as_ref().ok_or_else(|| {
-                    v.err(
+                    v.missing::<SceneError>(
                         "task.object",
-                        "required for kind = \"push\" (a pushable name)",
+                        "a pushable's name (required for kind = \"push\")",
                     )
                 })?;
                 let object = pushables
                     .iter()
                     .position(|p| &p.name == name)
                     .ok_or_else(|| {
-                        v.err(
+                        v.err::<SceneError>(
                             "task.object",
-                            format!("`{name}` is not the name of a pushable"),
+                            format!("`{name}` (no pushable has this name)"),
+                            "the name of a pushable",
                         )
                     })?;
                 if t.pads.is_empty() {
-                    return Err(v.err("task.pads", "a push task needs at least one pad [x, y]"));
+                    return Err(v.err(
+                        "task.pads",
+                        "none",
+                        "at least one pad [x, y] (a push task)",
+                    ));
                 }
                 for (j, p) in t.pads.iter().enumerate() {
                     v.finite(&format!("task.pads[{j}][0]"), p[0])?;
@@ -969,11 +1063,19 @@ impl Scene {
                     ("task.tcp_orientation", t.tcp_orientation.is_some()),
                 ] {
                     if present {
-                        return Err(v.err(key, "only allowed for kind = \"push\""));
+                        return Err(v.err(
+                            key,
+                            format!("a value for kind = {:?}", t.kind),
+                            "only with kind = \"push\"",
+                        ));
                     }
                 }
                 if goals.is_empty() {
-                    return Err(v.err("goals", "this task kind needs at least one [[goals]] entry"));
+                    return Err(v.err(
+                        "goals",
+                        "none",
+                        "at least one [[goals]] entry (this task kind)",
+                    ));
                 }
                 None
             }
@@ -986,10 +1088,7 @@ impl Scene {
         v.range("planner.dt", p.dt, 1e-4, 10.0)?;
         v.count("planner.iterations", p.iterations, 1, 100_000)?;
         if !(p.elite.is_finite() && p.elite > 0.0 && p.elite <= 1.0) {
-            return Err(v.err(
-                "planner.elite",
-                format!("must be in (0, 1] (got {})", p.elite),
-            ));
+            return Err(v.err("planner.elite", p.elite, "(0, 1]"));
         }
         v.positive("planner.lambda", p.lambda)?;
         v.range("planner.alpha_mu", p.alpha_mu, 0.0, 1.0)?;
@@ -1000,11 +1099,8 @@ impl Scene {
         v.positive("planner.a_max", p.a_max)?;
         v.range("planner.gamma", p.gamma, 0.0, 1.0)?;
         v.count("planner.order", p.order, 3, 30)?;
-        let section = |sec: &str, e: super::optimizer::ParamError| {
-            v.err(
-                format!("planner.{sec}.{}", e.key),
-                format!("must be in {} (got {})", e.allowed, e.value),
-            )
+        let section = |sec: &str, e: ConfigError| -> SceneError {
+            e.under(&format!("planner.{sec}")).in_file(path).into()
         };
         p.icem.check().map_err(|e| section("icem", e))?;
         p.mppi.check().map_err(|e| section("mppi", e))?;
@@ -1012,7 +1108,8 @@ impl Scene {
             if p.v_max > *vl {
                 return Err(v.err(
                     "planner.v_max",
-                    format!("{} rad/s exceeds joint {i}'s limit {vl} rad/s", p.v_max),
+                    format!("{} rad/s", p.v_max),
+                    format!("at most joint {i}'s limit {vl} rad/s"),
                 ));
             }
         }

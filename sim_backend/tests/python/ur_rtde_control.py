@@ -7,7 +7,8 @@ recorder). The Rust test (sim_backend/tests/standin_ur_rtde.rs) starts urcem-sim
 Scenarios:
   moves      moveJ, isSteady, moveL (TCP recorded), IO (digital out, speed slider), moveJ at half speed, stopScript
   servo      a 500 Hz servoJ loop (initPeriod/waitPeriod) for 2 s on a sinusoid, then servoStop
-  speed      speedJ then speedStop (target_qd recorded); async moveJ + stopJ; async moveL + stopL
+  speed      speedJ then speedStop (the test records the braking on the stand-in); async moveJ + stopJ;
+             async moveL + stopL
   obstacle   moveJ into an obstacle -> protective stop; unlock via dashboard, reuploadScript, moveJ back;
              triggerProtectiveStop
   reconnect  disconnect / reconnect / moveJ; then an unsupported program through the secondary port
@@ -194,22 +195,19 @@ elif scenario == "speed":
     out["speedj_ok"] = c.speedJ(qd, 0.8, 0.0)
     out["at_speed"] = wait_until(lambda: abs(r.getTargetQd()[0] - 0.5) < 1e-9, 2.0)
     time.sleep(0.1)
-    csv = os.path.join(out_dir, "speedstop.csv")
-    r.startFileRecording(csv, ["timestamp", "target_qd", "actual_qd"])
-    time.sleep(0.05)
+    # The braking is recorded by the test on the stand-in's side (every cycle it sends).
     t0 = time.time()
     out["speedstop_ok"] = c.speedStop(1.0)
     out["speedstop_s"] = time.time() - t0
     wait_until(c.isSteady, 2.0)
-    r.stopFileRecording()
-    out["speedstop_csv"] = csv
     out["qd_after_stop"] = r.getActualQd()
     # Async moveJ stopped half way with stopJ.
     q0 = r.getActualQ()
     far = list(q0)
     far[0] -= 1.0
     out["movej_async_ok"] = c.moveJ(far, 0.5, 1.0, True)
-    time.sleep(0.8)
+    # Stop it part way: once joint 0 has covered 0.3 of its 1 rad (however loaded the machine is).
+    out["movej_under_way"] = wait_until(lambda: q0[0] - r.getActualQ()[0] > 0.3, 5.0)
     out["progress_running"] = c.getAsyncOperationProgress()
     out["stopj_ok"] = c.stopJ(2.0)
     wait_until(c.isSteady, 2.0)
@@ -220,7 +218,8 @@ elif scenario == "speed":
     p1 = list(p0)
     p1[1] -= 0.2
     out["movel_async_ok"] = c.moveL(p1, 0.1, 0.5, True)
-    time.sleep(0.8)
+    # Stop it part way: once the TCP has covered 6 cm of its 20.
+    out["movel_under_way"] = wait_until(lambda: p0[1] - r.getActualTCPPose()[1] > 0.06, 5.0)
     out["stopl_ok"] = c.stopL(0.5)
     wait_until(c.isSteady, 2.0)
     out["stopl_travel"] = abs(r.getActualTCPPose()[1] - p0[1])
@@ -233,7 +232,9 @@ elif scenario == "obstacle":
     target = [float(x) for x in sys.argv[4].split(",")]
     back = r.getActualQ()
     out["movej_ok"] = c.moveJ(target, 1.0, 1.4)
-    out["protective_stopped"] = r.isProtectiveStopped()
+    # moveJ returns on the control interface's own RTDE stream; the receive interface's thread reads another
+    # stream and may see the stop a few cycles later.
+    out["protective_stopped"] = wait_until(r.isProtectiveStopped, 1.0)
     out["safety_mode"] = r.getSafetyMode()
     out["program_running_in_stop"] = c.isProgramRunning()
     out["q_at_stop"] = r.getActualQ()

@@ -18,12 +18,7 @@ use shm_types::{
 };
 
 /// The repository root.
-pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
-}
+pub use test_support::repo as repo_root;
 
 /// The `urcem` binary of the same target directory and profile as this test; built if missing.
 pub fn urcem_bin() -> PathBuf {
@@ -114,16 +109,7 @@ pub fn wait_for_port(addr: std::net::SocketAddr, timeout: Duration, child: &mut 
     }
 }
 
-/// `<repo>/.venv/bin/python`, with a clear message when the venv is missing.
-pub fn python() -> PathBuf {
-    let py = repo_root().join(".venv/bin/python");
-    assert!(
-        py.is_file(),
-        "{} is missing: run scripts/setup-venv.sh first (it installs the pinned `mcap` reader)",
-        py.display()
-    );
-    py
-}
+pub use test_support::venv_python as python;
 
 /// A domain name unique to this test and process (iceoryx2 resources of parallel tests never meet).
 pub fn unique_domain(tag: &str) -> String {
@@ -159,7 +145,8 @@ pub struct Rates {
 }
 
 impl Rates {
-    /// The real rates of a running stack (DESIGN §1, §3).
+    /// The real rates of a running stack: the servo's 125 Hz JointState and status, the planner's segments and status
+    /// at its 50 Hz tick, mocap at the mocap system's 120 Hz.
     pub const REAL: Rates = Rates {
         joint_state: 125.0,
         servo: 125.0,
@@ -380,6 +367,14 @@ impl Publisher {
             published,
             thread: Some(thread),
         }
+    }
+
+    /// Waits until `n` joint states (the 125 Hz heartbeat; every other topic in proportion) were published, at
+    /// most `timeout`: a run of a given length in frames, however loaded the machine is.
+    pub fn wait_joint_states(&self, n: u64, timeout: Duration) {
+        test_support::wait_until(&format!("{n} joint states published"), timeout, || {
+            self.published.joint_state.load(Ordering::SeqCst) >= n
+        });
     }
 
     /// Stops publishing and waits for the thread.

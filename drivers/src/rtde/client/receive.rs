@@ -57,26 +57,17 @@ pub enum StateField {
 }
 
 impl StateField {
-    /// The standard fields (everything except the program registers), in recipe order.
-    pub const STANDARD: [StateField; 17] = [
-        StateField::Timestamp,
-        StateField::ActualQ,
-        StateField::ActualQd,
-        StateField::TargetQ,
-        StateField::TargetQd,
-        StateField::TargetQdd,
-        StateField::ActualCurrent,
-        StateField::ActualTcpPose,
-        StateField::ActualTcpSpeed,
-        StateField::RobotMode,
-        StateField::JointMode,
-        StateField::SafetyMode,
-        StateField::RuntimeState,
-        StateField::RobotStatusBits,
-        StateField::SafetyStatusBits,
-        StateField::SpeedScaling,
-        StateField::TargetSpeedFraction,
-    ];
+    /// The standard fields (everything except the program registers), in recipe order: the first 17 of
+    /// [`Self::ALL`].
+    pub const STANDARD: [StateField; 17] = {
+        let mut out = [StateField::Timestamp; 17];
+        let mut i = 0;
+        while i < out.len() {
+            out[i] = Self::ALL[i];
+            i += 1;
+        }
+        out
+    };
 
     /// RTDE name of a standard field (`None` for the program registers, whose names depend on the base).
     pub const fn rtde_name(self) -> Option<&'static str> {
@@ -250,7 +241,8 @@ impl RobotState {
         RuntimeState::from_u32(self.runtime_state)
     }
 
-    /// RUNNING, NORMAL and PLAYING: the only state in which the servo may command motion (DESIGN §7).
+    /// RUNNING, NORMAL and PLAYING: the only state in which the servo may command motion (ARCHITECTURE.md, "The servo's
+    /// faults").
     pub fn is_commandable(&self) -> bool {
         self.robot_mode_code() == Some(RobotModeCode::Running)
             && self.safety_mode_code() == Some(SafetyModeCode::Normal)
@@ -362,13 +354,20 @@ struct Binding {
 pub struct RtdeReceive {
     config: ReceiveConfig,
     conn: Connection,
+    decoder: Decoder,
+    stats: ReceiveStats,
+    period_s: f64,
+    last_stamp: Option<(f64, Instant)>,
+}
+
+/// What turns a data package of our recipe into a [`RobotState`] (set up by the handshake), and the values of
+/// [`ReceiveConfig::extra_outputs`] it last decoded.
+#[derive(Debug)]
+struct Decoder {
     recipe: Recipe,
     bindings: Vec<Binding>,
     valid: u32,
     extra: Vec<Value>,
-    stats: ReceiveStats,
-    period_s: f64,
-    last_stamp: Option<(f64, Instant)>,
 }
 
 struct Plan {
@@ -429,10 +428,12 @@ impl RtdeReceive {
         Ok(RtdeReceive {
             config,
             conn,
-            recipe,
-            bindings,
-            valid,
-            extra,
+            decoder: Decoder {
+                recipe,
+                bindings,
+                valid,
+                extra,
+            },
             stats: ReceiveStats::default(),
             period_s,
             last_stamp: None,
@@ -512,9 +513,9 @@ impl RtdeReceive {
         self.conn.close();
         let (conn, recipe, bindings, valid, period_s) = Self::handshake(&self.config)?;
         self.conn = conn;
-        self.recipe = recipe;
-        self.bindings = bindings;
-        self.valid = valid;
+        self.decoder.recipe = recipe;
+        self.decoder.bindings = bindings;
+        self.decoder.valid = valid;
         self.period_s = period_s;
         self.last_stamp = None;
         self.stats.reconnects += 1;
@@ -528,17 +529,8 @@ impl RtdeReceive {
     /// [`RtdeError::Timeout`], [`RtdeError::Disconnected`] (then call [`reconnect`](Self::reconnect)), wire errors.
     pub fn recv_into(&mut self, state: &mut RobotState) -> Result<(), RtdeError> {
         loop {
-            let Self {
-                conn,
-                recipe,
-                bindings,
-                valid,
-                extra,
-                stats,
-                ..
-            } = self;
-            let ours = conn.recv_data(|id, payload| {
-                decode_into(recipe, bindings, *valid, extra, stats, id, payload, state)
+            let ours = self.conn.recv_data(|id, payload| {
+                self.decoder.decode(&mut self.stats, id, payload, state)
             })?;
             if ours {
                 self.after_decode(state);
@@ -555,20 +547,10 @@ impl RtdeReceive {
     /// # Errors
     /// [`RtdeError::Disconnected`], wire errors.
     pub fn poll_latest_into(&mut self, state: &mut RobotState) -> Result<bool, RtdeError> {
-        let Self {
-            conn,
-            recipe,
-            bindings,
-            valid,
-            extra,
-            stats,
-            ..
-        } = self;
         let mut skipped = 0;
         let mut any = false;
-        conn.poll_latest_data(&mut skipped, |id, payload| {
-            let ours = decode_into(recipe, bindings, *valid, extra, stats, id, payload, state)?;
-            any |= ours;
+        self.conn.poll_latest_data(&mut skipped, |id, payload| {
+            any |= self.decoder.decode(&mut self.stats, id, payload, state)?;
             Ok(())
         })?;
         self.stats.skipped += skipped;
@@ -605,12 +587,12 @@ impl RtdeReceive {
     /// Values of [`ReceiveConfig::extra_outputs`] from the last package, in config order (a name the controller
     /// dropped keeps `Bool(false)`).
     pub fn extra_values(&self) -> &[Value] {
-        &self.extra
+        &self.decoder.extra
     }
 
     /// The negotiated recipe (accepted names, types, dropped names).
     pub fn recipe(&self) -> &Recipe {
-        &self.recipe
+        &self.decoder.recipe
     }
 
     /// Statistics.
@@ -646,41 +628,40 @@ impl RtdeReceive {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn decode_into(
-    recipe: &Recipe,
-    bindings: &[Binding],
-    valid: u32,
-    extra: &mut [Value],
-    stats: &mut ReceiveStats,
-    id: Option<u8>,
-    payload: &[u8],
-    state: &mut RobotState,
-) -> Result<bool, RtdeError> {
-    if id.is_some() && id != recipe.id {
-        stats.foreign += 1;
-        return Ok(false);
-    }
-    let expected = recipe.payload_len();
-    if payload.len() != expected {
-        return Err(RtdeError::Wire(
-            crate::rtde::wire::WireError::RecipeMismatch {
-                expected,
-                got: payload.len(),
-            },
-        ));
-    }
-    for b in bindings {
-        let v = Value::decode(b.ty, &payload[b.offset..])?;
-        match b.target {
-            Target::State(f) => state.apply(f, v),
-            Target::Extra(i) => {
-                if let Some(slot) = extra.get_mut(i) {
-                    *slot = v;
+impl Decoder {
+    /// Decodes a data package into `state` if it is of our recipe (`false`: another recipe's, counted as foreign).
+    fn decode(
+        &mut self,
+        stats: &mut ReceiveStats,
+        id: Option<u8>,
+        payload: &[u8],
+        state: &mut RobotState,
+    ) -> Result<bool, RtdeError> {
+        if id.is_some() && id != self.recipe.id {
+            stats.foreign += 1;
+            return Ok(false);
+        }
+        let expected = self.recipe.payload_len();
+        if payload.len() != expected {
+            return Err(RtdeError::Wire(
+                crate::rtde::wire::WireError::RecipeMismatch {
+                    expected,
+                    got: payload.len(),
+                },
+            ));
+        }
+        for b in &self.bindings {
+            let v = Value::decode(b.ty, &payload[b.offset..])?;
+            match b.target {
+                Target::State(f) => state.apply(f, v),
+                Target::Extra(i) => {
+                    if let Some(slot) = self.extra.get_mut(i) {
+                        *slot = v;
+                    }
                 }
             }
         }
+        state.valid = self.valid;
+        Ok(true)
     }
-    state.valid = valid;
-    Ok(true)
 }

@@ -396,6 +396,21 @@ pub fn finish_package(out: &mut Vec<u8>, start: usize) -> Result<(), WireError> 
     Ok(())
 }
 
+/// One whole package: header, then `body`'s bytes, then the size patched in; on any error (`body`'s or
+/// [`WireError::Oversized`]) `out` is truncated back to where it was.
+fn encode_package(
+    out: &mut Vec<u8>,
+    ptype: PackageType,
+    body: impl FnOnce(&mut Vec<u8>) -> Result<(), WireError>,
+) -> Result<(), WireError> {
+    let start = begin_package(out, ptype);
+    if let Err(e) = body(out) {
+        out.truncate(start);
+        return Err(e);
+    }
+    finish_package(out, start)
+}
+
 fn push_str_u8(out: &mut Vec<u8>, s: &str, what: &'static str) -> Result<(), WireError> {
     let len = u8::try_from(s.len()).map_err(|_| WireError::TooLong {
         what,
@@ -518,8 +533,7 @@ impl ClientMessage<'_> {
     /// # Errors
     /// [`WireError::Oversized`] beyond 65535 bytes, [`WireError::TooLong`] for text fields over 255 bytes.
     pub fn encode(&self, out: &mut Vec<u8>) -> Result<(), WireError> {
-        let start = begin_package(out, self.package_type());
-        let r = match *self {
+        encode_package(out, self.package_type(), |out| match *self {
             ClientMessage::RequestProtocolVersion { version } => {
                 out.extend_from_slice(&version.to_be_bytes());
                 Ok(())
@@ -547,12 +561,7 @@ impl ClientMessage<'_> {
                 out.extend_from_slice(payload);
                 Ok(())
             }
-        };
-        if let Err(e) = r {
-            out.truncate(start);
-            return Err(e);
-        }
-        finish_package(out, start)
+        })
     }
 }
 
@@ -644,8 +653,7 @@ impl ServerMessage<'_> {
     /// # Errors
     /// [`WireError::Oversized`] beyond 65535 bytes, [`WireError::TooLong`] for v2 text fields over 255 bytes.
     pub fn encode(&self, version: ProtocolVersion, out: &mut Vec<u8>) -> Result<(), WireError> {
-        let start = begin_package(out, self.package_type());
-        let r = match *self {
+        encode_package(out, self.package_type(), |out| match *self {
             ServerMessage::ProtocolVersionReply { accepted }
             | ServerMessage::StartReply { accepted }
             | ServerMessage::PauseReply { accepted } => {
@@ -678,12 +686,7 @@ impl ServerMessage<'_> {
                 out.extend_from_slice(payload);
                 Ok(())
             }
-        };
-        if let Err(e) = r {
-            out.truncate(start);
-            return Err(e);
-        }
-        finish_package(out, start)
+        })
     }
 }
 

@@ -1,4 +1,5 @@
-//! `urcem-planner`: one warm-started CEM tick per new `JointState`, published as a `VelocitySegment` (DESIGN §4, §5).
+//! `urcem-planner`: one warm-started CEM tick per new `JointState`, published as a `VelocitySegment` (ARCHITECTURE.md,
+//! "The planner process").
 //!
 //! A thin runner around [`planner::PlannerNode`], which does the whole tick (mocap folding by stamp, staleness and
 //! mocap loss, task commands, goal sequencing, the state at effect, obstacle prediction, the segment, the status).

@@ -1,49 +1,23 @@
-//! `urcem report FILE.mcap [--out DIR] [--json]`: the summary table and PNG plots of a run, from its recording
-//! alone (the raw `/urcem/...` frame channels; see `urcem record`).
-//!
-//! The computation is [`analyze`]; [`print_table`] and
-//! [`write_plots`] present it. A recording cut off by SIGKILL is reported up to its last complete chunk.
+//! The analysis of a recording: every figure of `urcem report` ([`Summary`]) and the time series the plots draw
+//! ([`Series`]), read from the raw `/urcem/...` frame channels of the MCAP.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use anyhow::Context as _;
-use plotters::prelude::*;
 use serde::Serialize;
 use shm_types::{
     Frame, JointState, MocapFrame, MocapStatus, PlannerStatus, ServoState, ServoStatus,
-    VelocitySegment,
+    VelocitySegment, WorldTruth,
 };
 use sim_backend::world::{Robot, Scene};
 
+use crate::demo::truth::{ProtectiveStop, TruthWatch};
 use crate::ops::codec::{self, from_bytes};
 use crate::ops::metrics::{quantile, tracking_error};
 use crate::ops::reader::{self, Recording};
 
 /// UR's safety_mode code of a protective stop (`drivers::rtde::codes`).
 const PROTECTIVE_STOP: i32 = drivers::rtde::codes::SafetyModeCode::ProtectiveStop as i32;
-
-/// Arguments of `urcem report`.
-#[derive(Debug, clap::Args)]
-pub struct Args {
-    /// The recording.
-    pub file: PathBuf,
-    /// Directory for summary.json and the PNG plots. Default: `<file stem>-report/` beside the file.
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Print the summary as JSON on stdout instead of the table.
-    #[arg(long)]
-    pub json: bool,
-    /// Scene file (its robot model draws the TCP path, its goals are marked on it).
-    #[arg(long)]
-    pub scene: Option<PathBuf>,
-    /// Robot URDF when no scene is given (default: assets/ur5e.urdf).
-    #[arg(long)]
-    pub urdf: Option<PathBuf>,
-    /// Only the summary, no plots.
-    #[arg(long)]
-    pub no_plots: bool,
-}
 
 /// Median, 99th percentile and maximum of a quantity.
 #[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
@@ -149,10 +123,11 @@ pub struct PlannerSummary {
     pub best_cost_last: f64,
     /// See `best_cost_first`.
     pub best_cost_min: f64,
-    /// Lowest clearance along any best plan, m.
-    pub min_clearance_m: f64,
-    /// Ticks whose best plan had negative clearance (a planned collision).
-    pub collision_ticks: u64,
+    /// Lowest clearance along any best plan (the planner's capsules against the obstacles it believed in), m:
+    /// what was planned, not what happened.
+    pub planned_min_clearance_m: f64,
+    /// Ticks whose best plan had clearance < 0 in the planner's model (not a collision: a plan).
+    pub planned_clearance_below_zero_ticks: u64,
     /// Goals reached, from `goals_reached` increments.
     pub goals: Vec<GoalReached>,
 }
@@ -181,8 +156,38 @@ pub struct RobotSummary {
     pub frames: u64,
     /// |q − planned q| (largest joint) against the segment being followed, rad.
     pub tracking_err_rad: Option<Stat>,
-    /// Times (s since the start) at which safety_mode became 3 (PROTECTIVE_STOP).
+    /// Times (s since the start) at which the robot's safety_mode (as the servo received it) became 3
+    /// (PROTECTIVE_STOP).
     pub protective_stops: Vec<f64>,
+}
+
+/// The simulated world's truth (from `/urcem/truth`: urcem-sim's `WorldTruth`, UR's official collision meshes
+/// against the scene's true bodies).
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct TruthSummary {
+    /// Truth frames recorded.
+    pub frames: u64,
+    /// Simulator steps between the first and the last frame that no recorded frame reports (a minimum may lie in
+    /// them).
+    pub steps_missed: u64,
+    /// Minimum mesh clearance robot–obstacles, m.
+    pub min_clearance_m: f64,
+    /// The robot part of `min_clearance_m`.
+    pub min_clearance_part: Option<String>,
+    /// The obstacle of `min_clearance_m`.
+    pub min_clearance_body: Option<String>,
+    /// When, s since the start.
+    pub min_clearance_t_s: Option<f64>,
+    /// Minimum self clearance (meshes of links without a common joint), m.
+    pub min_self_clearance_m: f64,
+    /// Minimum clearance to the pushables, m (pushing touches them by design).
+    pub min_pushable_clearance_m: f64,
+    /// Transitions into contact with an obstacle or with itself.
+    pub collisions: u64,
+    /// Frames in such contact.
+    pub contact_frames: u64,
+    /// The simulated controller's protective stops, with their causes.
+    pub protective_stops: Vec<ProtectiveStop>,
 }
 
 /// The summary of a run.
@@ -204,8 +209,11 @@ pub struct Summary {
     pub mocap: Option<MocapSummary>,
     /// Arm, if recorded.
     pub robot: Option<RobotSummary>,
-    /// Collisions: planner ticks with min clearance < 0 (same as `planner.collision_ticks`).
-    pub collisions: u64,
+    /// The simulated world's truth, when the recording has `/urcem/truth`.
+    pub truth: Option<TruthSummary>,
+    /// Collisions: transitions into contact on the truth's meshes (`truth.collisions`); null when the recording has
+    /// no truth (it cannot tell).
+    pub collisions: Option<u64>,
     /// The recorder's own statistics (messages written, dropped per topic), if the file was finalised.
     pub recorder: BTreeMap<String, String>,
 }
@@ -215,8 +223,10 @@ pub struct Summary {
 pub struct Series {
     /// Planner best cost.
     pub cost: Vec<(f64, f64)>,
-    /// Planner minimum clearance, m.
+    /// Planner minimum clearance (planned), m.
     pub clearance: Vec<(f64, f64)>,
+    /// The truth's mesh clearance to obstacles, m.
+    pub truth_clearance: Vec<(f64, f64)>,
     /// Tracking error, rad.
     pub tracking: Vec<(f64, f64)>,
     /// Servo period error samples, µs.
@@ -367,11 +377,14 @@ pub fn analyze(
                 .iter()
                 .map(|p| p.best_cost)
                 .fold(f64::INFINITY, f64::min),
-            min_clearance_m: planner
+            planned_min_clearance_m: planner
                 .iter()
                 .map(|p| p.min_clearance_m)
                 .fold(f64::INFINITY, f64::min),
-            collision_ticks: planner.iter().filter(|p| p.min_clearance_m < 0.0).count() as u64,
+            planned_clearance_below_zero_ticks: planner
+                .iter()
+                .filter(|p| p.min_clearance_m < 0.0)
+                .count() as u64,
             ..Default::default()
         };
         series.tick_ms = planner.iter().map(|p| p.tick_ns as f64 * 1e-6).collect();
@@ -396,8 +409,32 @@ pub fn analyze(
                 last_t = t;
             }
         }
-        s.collisions = pl.collision_ticks;
         s.planner = Some(pl);
+    }
+
+    // The truth: collisions, mesh clearance, protective stops (one home for how frames are judged: the demo's).
+    let truth: Vec<WorldTruth> = decode_all(rec);
+    if !truth.is_empty() {
+        let mut w = TruthWatch::new(t0);
+        w.log = false;
+        for f in &truth {
+            w.on_frame(f);
+        }
+        series.truth_clearance = w.clearance_series.iter().step_by(4).copied().collect();
+        s.collisions = Some(w.collisions as u64);
+        s.truth = Some(TruthSummary {
+            frames: w.frames,
+            steps_missed: w.steps_missed,
+            min_clearance_m: w.min_clearance_m,
+            min_clearance_part: w.min_clearance_at.as_ref().map(|a| a.0.clone()),
+            min_clearance_body: w.min_clearance_at.as_ref().map(|a| a.1.clone()),
+            min_clearance_t_s: w.min_clearance_t_s,
+            min_self_clearance_m: w.min_self_clearance_m,
+            min_pushable_clearance_m: w.min_pushable_clearance_m,
+            collisions: w.collisions as u64,
+            contact_frames: w.contact_frames,
+            protective_stops: w.stops,
+        });
     }
 
     // Mocap.
@@ -504,375 +541,4 @@ pub fn analyze(
             .collect();
     }
     (s, series)
-}
-
-fn fmt_stat(s: &Option<Stat>, unit: &str) -> String {
-    match s {
-        Some(s) => format!(
-            "p50 {:.1} / p99 {:.1} / max {:.1} {unit} (n {})",
-            s.p50, s.p99, s.max, s.n
-        ),
-        None => "-".into(),
-    }
-}
-
-/// The summary as a table on stdout.
-pub fn print_table(s: &Summary) {
-    println!(
-        "recording {}{}: {:.1} s",
-        s.file.display(),
-        if s.truncated {
-            " (not finalised: read up to its last complete chunk)"
-        } else {
-            ""
-        },
-        s.duration_s
-    );
-    println!("{:<26} {:>10} {:>10}", "topic", "messages", "rate Hz");
-    for t in &s.topics {
-        println!("{:<26} {:>10} {:>10.1}", t.topic, t.messages, t.rate_hz);
-    }
-    if let Some(sv) = &s.servo {
-        println!(
-            "servo     period error   {}",
-            fmt_stat(&sv.period_err_us, "µs")
-        );
-        println!(
-            "          tick work      {}",
-            fmt_stat(&sv.tick_work_us, "µs")
-        );
-        println!(
-            "          cmd latency    {}",
-            fmt_stat(&sv.command_latency_us, "µs")
-        );
-        println!(
-            "          overruns {}  missed {}  watchdog trips {}  stale {}  invalid {}  off-plan {}",
-            sv.overruns,
-            sv.missed_ticks,
-            sv.watchdog_trips,
-            sv.segments_stale,
-            sv.segments_invalid,
-            sv.off_plan
-        );
-        for tr in &sv.transitions {
-            println!("          {:>8.3} s  {} -> {}", tr.t_s, tr.from, tr.to);
-        }
-    }
-    if let Some(pl) = &s.planner {
-        println!("planner   tick           {}", fmt_stat(&pl.tick_ms, "ms"));
-        println!(
-            "          best cost first {:.4}  last {:.4}  min {:.4}  skipped {}",
-            pl.best_cost_first, pl.best_cost_last, pl.best_cost_min, pl.skipped
-        );
-        println!(
-            "          min clearance {:.4} m  collision ticks {}",
-            pl.min_clearance_m, pl.collision_ticks
-        );
-        for g in &pl.goals {
-            println!(
-                "          goal {} reached at {:.2} s (+{:.2} s)",
-                g.goal_index, g.t_s, g.dt_s
-            );
-        }
-    }
-    if let Some(mo) = &s.mocap {
-        println!(
-            "mocap     latency        {}",
-            fmt_stat(&mo.latency_us, "µs")
-        );
-        println!(
-            "          frames {}  with invalid bodies {}  max invalid {}  gaps {}  drops {}",
-            mo.frames, mo.frames_with_invalid_bodies, mo.max_invalid_bodies, mo.gaps, mo.drops
-        );
-    }
-    if let Some(rb) = &s.robot {
-        println!(
-            "arm       tracking error {}",
-            fmt_stat(&rb.tracking_err_rad, "rad")
-        );
-        println!(
-            "          protective stops {}{}",
-            rb.protective_stops.len(),
-            if rb.protective_stops.is_empty() {
-                String::new()
-            } else {
-                format!(
-                    " at {}",
-                    rb.protective_stops
-                        .iter()
-                        .map(|t| format!("{t:.2} s"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                )
-            }
-        );
-    }
-    println!("collisions (planned clearance < 0): {}", s.collisions);
-    let dropped: Vec<String> = s
-        .recorder
-        .iter()
-        .filter(|(k, v)| k.starts_with("dropped") && v.as_str() != "0")
-        .map(|(k, v)| format!("{} {v}", &k["dropped".len()..]))
-        .collect();
-    if !s.recorder.is_empty() {
-        println!(
-            "recorder  dropped: {}",
-            if dropped.is_empty() {
-                "none".to_string()
-            } else {
-                dropped.join(", ")
-            }
-        );
-    }
-}
-
-type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
-
-/// Axis range of the finite values with 5 % padding ((0, 1) when there are none); shared by the plots.
-pub(crate) fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = values
-        .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-            (a.min(v), b.max(v))
-        });
-    if !lo.is_finite() {
-        return (0.0, 1.0);
-    }
-    let pad = ((hi - lo) * 0.05).max(1e-9);
-    (lo - pad, hi + pad)
-}
-
-fn line_chart(
-    area: &Area<'_>,
-    title: &str,
-    xl: &str,
-    yl: &str,
-    data: &[(f64, f64)],
-    color: RGBColor,
-) -> anyhow::Result<()> {
-    let (x0, x1) = range(data.iter().map(|p| p.0));
-    let (y0, y1) = range(data.iter().map(|p| p.1));
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 20))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc(xl)
-        .y_desc(yl)
-        .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    if data.is_empty() {
-        area.draw_text("no data", &("sans-serif", 18).into(), (80, 60))
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        return Ok(());
-    }
-    chart
-        .draw_series(LineSeries::new(data.iter().copied(), &color))
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(())
-}
-
-fn histogram(area: &Area<'_>, title: &str, xl: &str, values: &[f64]) -> anyhow::Result<()> {
-    let (lo, hi) = range(values.iter().copied());
-    let bins = 40usize;
-    let w = (hi - lo) / bins as f64;
-    let mut counts = vec![0u64; bins];
-    for v in values.iter().filter(|v| v.is_finite()) {
-        let i = (((v - lo) / w) as usize).min(bins - 1);
-        counts[i] += 1;
-    }
-    let ymax = counts.iter().copied().max().unwrap_or(0).max(1) as f64 * 1.05;
-    let mut chart = ChartBuilder::on(area)
-        .caption(title, ("sans-serif", 20))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(lo..hi, 0.0..ymax)
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    chart
-        .configure_mesh()
-        .x_desc(xl)
-        .y_desc("count")
-        .draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    chart
-        .draw_series(counts.iter().enumerate().map(|(i, &c)| {
-            let x = lo + i as f64 * w;
-            Rectangle::new([(x, 0.0), (x + w, c as f64)], BLUE.mix(0.6).filled())
-        }))
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-    Ok(())
-}
-
-/// Writes `cost.png`, `clearance_tracking.png`, `latency.png` and `tcp_path.png` into `dir`; returns their paths.
-pub fn write_plots(series: &Series, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let mut out = Vec::new();
-    let err = |p: &Path| format!("drawing {}", p.display());
-
-    let p = dir.join("cost.png");
-    {
-        let root = BitMapBackend::new(&p, (900, 500)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-        line_chart(
-            &root,
-            "planner best cost",
-            "t (s)",
-            "cost",
-            &series.cost,
-            RED,
-        )
-        .with_context(|| err(&p))?;
-        root.present()
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| err(&p))?;
-    }
-    out.push(p);
-
-    let p = dir.join("clearance_tracking.png");
-    {
-        let root = BitMapBackend::new(&p, (900, 800)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let (a, b) = root.split_vertically(400);
-        line_chart(
-            &a,
-            "minimum clearance of the best plan",
-            "t (s)",
-            "m",
-            &series.clearance,
-            GREEN,
-        )
-        .with_context(|| err(&p))?;
-        line_chart(
-            &b,
-            "tracking error |q - planned q| (largest joint)",
-            "t (s)",
-            "rad",
-            &series.tracking,
-            BLUE,
-        )
-        .with_context(|| err(&p))?;
-        root.present()
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| err(&p))?;
-    }
-    out.push(p);
-
-    let p = dir.join("latency.png");
-    {
-        let root = BitMapBackend::new(&p, (900, 1050)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let areas = root.split_evenly((3, 1));
-        histogram(&areas[0], "servo period error", "µs", &series.period_err_us)
-            .with_context(|| err(&p))?;
-        histogram(&areas[1], "planner tick", "ms", &series.tick_ms).with_context(|| err(&p))?;
-        histogram(
-            &areas[2],
-            "mocap latency (packet to frame)",
-            "µs",
-            &series.mocap_latency_us,
-        )
-        .with_context(|| err(&p))?;
-        root.present()
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| err(&p))?;
-    }
-    out.push(p);
-
-    if !series.tcp_xy.is_empty() {
-        let p = dir.join("tcp_path.png");
-        {
-            let root = BitMapBackend::new(&p, (800, 800)).into_drawing_area();
-            root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
-            let all = series.tcp_xy.iter().chain(series.goals_xy.iter());
-            let (x0, x1) = range(all.clone().map(|p| p.0));
-            let (y0, y1) = range(all.map(|p| p.1));
-            // Equal axis scales.
-            let half = ((x1 - x0).max(y1 - y0)) / 2.0;
-            let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
-            let mut chart = ChartBuilder::on(&root)
-                .caption("TCP path (x-y, robot base frame)", ("sans-serif", 20))
-                .margin(10)
-                .x_label_area_size(35)
-                .y_label_area_size(60)
-                .build_cartesian_2d(cx - half..cx + half, cy - half..cy + half)
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            chart
-                .configure_mesh()
-                .x_desc("x (m)")
-                .y_desc("y (m)")
-                .draw()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            chart
-                .draw_series(LineSeries::new(series.tcp_xy.iter().copied(), &BLUE))
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            chart
-                .draw_series(
-                    series
-                        .goals_xy
-                        .iter()
-                        .map(|&g| Circle::new(g, 6, GREEN.filled())),
-                )
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            root.present()
-                .map_err(|e| anyhow::anyhow!("{e}"))
-                .with_context(|| err(&p))?;
-        }
-        out.push(p);
-    }
-    Ok(out)
-}
-
-/// `urcem report`.
-pub fn run(args: Args) -> anyhow::Result<u8> {
-    let rec = reader::read(&args.file)?;
-    let scene = match &args.scene {
-        Some(p) => Some(Scene::load(p).map_err(|e| anyhow::anyhow!("{e}"))?),
-        None => None,
-    };
-    let robot = if args.no_plots {
-        None
-    } else {
-        match crate::ops::kin::load_robot(scene.as_ref(), args.urdf.as_deref()) {
-            Ok(r) => Some(r),
-            Err(e) if args.urdf.is_none() => {
-                tracing::warn!("no robot model, no TCP path plot: {e:#}");
-                None
-            }
-            Err(e) => return Err(e),
-        }
-    };
-    let (summary, series) = analyze(&rec, &args.file, robot.as_ref(), scene.as_ref());
-    let dir = args.out.clone().unwrap_or_else(|| {
-        let stem = args
-            .file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        args.file.with_file_name(format!("{stem}-report"))
-    });
-    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let json = serde_json::to_string_pretty(&summary)?;
-    std::fs::write(dir.join("summary.json"), &json)
-        .with_context(|| format!("cannot write {}", dir.join("summary.json").display()))?;
-    let plots = if args.no_plots {
-        Vec::new()
-    } else {
-        write_plots(&series, &dir)?
-    };
-    if args.json {
-        println!("{json}");
-    } else {
-        print_table(&summary);
-        println!(
-            "summary.json and {} plots in {}",
-            plots.len(),
-            dir.display()
-        );
-    }
-    Ok(0)
 }

@@ -1,5 +1,5 @@
-//! The mocap benchmark (shared by `urcem bench mocap` and `urcem-mocap bench`): NatNet decode throughput and
-//! packet-arrival → `MocapFrame`-published latency.
+//! The mocap benchmark of `urcem bench mocap`: NatNet decode throughput and packet-arrival → `MocapFrame`-published
+//! latency.
 //!
 //! Decode: the recorded Motive 3.0 frame (fixture) and a NatNet 4.1 frame with up to 32 rigid bodies, decoded in a
 //! loop into a reused frame buffer, and with the ingest work on top (transform, roles, ages into a `MocapFrame`).
@@ -12,10 +12,10 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use super::source::{Source, ingest_natnet};
-use super::{Ingest, MocapConfig, NatNetSource, SourceConfig};
-use crate::natnet::{self, FrameOfData, Message, RigidBody, ServerExtra, ServerInfo, Version};
 use anyhow::{Context, bail};
+use drivers::mocap::source::{Source, ingest_natnet};
+use drivers::mocap::{Ingest, MocapConfig, NatNetSource, SourceConfig};
+use drivers::natnet::{self, FrameOfData, Message, RigidBody, ServerExtra, ServerInfo, Version};
 use serde::Serialize;
 use serde_json::json;
 use shm_types::clock::monotonic_ns;
@@ -24,7 +24,7 @@ use shm_types::frames::MocapFrame;
 /// A real FRAMEOFDATA datagram recorded from OptiTrack Motive 2.1 (NatNet 3.0; one rigid body), from the fixtures
 /// in `drivers/tests/fixtures/natnet/v3/` (python_natnet, BSD-3): the default input of the decode benchmark.
 pub const MOTIVE_V3_FRAME: &[u8] =
-    include_bytes!("../../tests/fixtures/natnet/v3/mocapframe_packet_v3.bin");
+    include_bytes!("../../../../drivers/tests/fixtures/natnet/v3/mocapframe_packet_v3.bin");
 use shm_types::ipc::Domain;
 
 /// Benchmark settings.
@@ -92,7 +92,7 @@ fn bench_decode(
     let mut f = FrameOfData::default();
     natnet::decode_frame_into(packet, v, &mut f)
         .with_context(|| format!("{name}: does not decode"))?;
-    let session = crate::natnet::client::Session::new(Some(v));
+    let session = drivers::natnet::client::Session::new(Some(v));
     let batch = 1000usize;
     let batches = iterations.div_ceil(batch).max(1);
     let mut per = Vec::with_capacity(batches);

@@ -1,0 +1,126 @@
+//! The open-loop offline plan of `offline_wall`: the demo plans once itself (urcem-planner does not run) and hands
+//! the whole plan to the servo as one segment; the goal is judged on the truth at rest after its end.
+
+use shm_types::clock::monotonic_ns;
+use shm_types::{ServoState, VelocitySegment};
+use sim_backend::world::Scene;
+
+use super::monitor::Monitor;
+
+/// The open-loop execution of an offline plan (`offline_wall`): plan once from the start state with the scene's
+/// offline parameters, publish the whole trajectory as one segment, wait until the arm has come to rest at its end.
+#[derive(Debug, Default)]
+pub struct OfflineState {
+    plan: Option<(planner::Plan, f64)>,
+    published_at: Option<u64>,
+    end_ns: u64,
+    pub error: Option<String>,
+}
+
+impl OfflineState {
+    /// One pass of the loop: plan once the servo is Ready, then publish the plan as one segment.
+    pub fn step(
+        &mut self,
+        scene: &Scene,
+        m: &Monitor,
+        pubr: &mut shm_types::ipc::Publisher<VelocitySegment>,
+        seed: u64,
+        servo_period_ns: u64,
+    ) -> anyhow::Result<()> {
+        let Some(js) = m.last_js else { return Ok(()) };
+        if js.servo_state != ServoState::Ready as u32 && self.published_at.is_none() {
+            return Ok(());
+        }
+        if self.plan.is_none() {
+            let mut p = planner::Planner::new(
+                scene,
+                &planner::Overrides {
+                    seed: Some(seed),
+                    ..Default::default()
+                },
+            )?;
+            if let Some(g) = scene.task.goals.first() {
+                p.set_goal(g.position.to_array(), g.orientation);
+            }
+            let state = planner::PlanState {
+                q: js.q,
+                qd: [0.0; 6],
+                qdd: [0.0; 6],
+                t_ns: monotonic_ns(),
+            };
+            let plan = p.tick(&state)?.clone();
+            let horizon = plan.dt * p.steps() as f64;
+            tracing::info!(
+                cost = plan.cost,
+                min_clearance = plan.min_clearance,
+                horizon,
+                "offline plan ready"
+            );
+            self.plan = Some((plan, horizon));
+            // Planning took longer than the servo's stale bound: publish on the next call, from the newest
+            // JointState (the arm is at rest where it was planned from; the start is shifted to it below).
+            return Ok(());
+        }
+        if self.published_at.is_none()
+            && let Some((plan, horizon)) = &self.plan
+        {
+            let moved = (0..6).fold(0.0_f64, |m, j| m.max((js.q[j] - plan.q[0][j]).abs()));
+            if moved > 0.01 {
+                self.error = Some(format!(
+                    "the arm moved {moved:.3} rad while the offline plan was computed; not executing it"
+                ));
+                return Ok(());
+            }
+            let now = monotonic_ns();
+            // The whole plan as one segment, starting one servo period from now (the servo's next tick finds it
+            // at its start), shifted to the measured position (the arm is at rest where it was planned from).
+            let mut seg = planner::node::segment_from_coefficients(
+                &plan.coefficients,
+                *horizon,
+                now + servo_period_ns,
+                shm_types::MAX_SEGMENT_STEPS,
+            );
+            for row in &mut seg.q[..seg.n as usize] {
+                for (x, (m, p)) in row.iter_mut().zip(js.q.iter().zip(&plan.q[0])) {
+                    *x += m - p;
+                }
+            }
+            seg.planned_from = js.header.seq;
+            seg.planned_from_stamp_ns = js.header.stamp_ns;
+            seg.cost = plan.cost;
+            seg.header.stamp_ns = now;
+            pubr.publish(&seg)
+                .map_err(|e| anyhow::anyhow!("publishing the offline segment: {e}"))?;
+            self.published_at = Some(now);
+            self.end_ns = seg.t_end_ns();
+        }
+        Ok(())
+    }
+
+    /// Whether the true arm (the truth's q, [`super::goals::GoalJudge`]) is at the goal, at rest 0.3 s after the
+    /// plan's end.
+    pub fn reached(&mut self, scene: &Scene, m: &Monitor) -> bool {
+        if self.published_at.is_none()
+            || m.truth
+                .last_stamp_ns
+                .is_none_or(|s| s < self.end_ns + 300_000_000)
+        {
+            return false;
+        }
+        let Some(g) = scene.task.goals.first() else {
+            return true;
+        };
+        let Some((_, (pe, re))) = m.goals.latest_errors() else {
+            return false;
+        };
+        let ok = pe < g.pos_tolerance && re < g.rot_tolerance;
+        if !ok && self.error.is_none() {
+            tracing::warn!(
+                pos_err_m = pe,
+                rot_err_rad = re,
+                "offline plan executed; the TCP is not at the goal"
+            );
+        }
+        ok
+    }
+}
