@@ -488,19 +488,15 @@ fn moving_obstacle_keeps_clear_returns_and_repeats_with_the_same_seed() {
             "goal times differ between two runs with the same seed: {ta} s vs {tb} s"
         );
     }
-    // The clearance the planner kept (its capsules against the obstacle it tracked: pinned at the keep-out distance
-    // while the sphere pushes the arm) is the same decision in both runs. The mesh clearance the truth measured
-    // is not a decision: which point of the real arm is nearest depends on where the arm was when the sphere
-    // passed, which the goal times above let differ; four live runs of seed 7 on this machine gave 44.2-54.0 mm
-    // (planned: 0.0-0.1 mm). So each run must keep the safety distance on the meshes, and the planned figures agree.
-    let (pa, pb) = (
-        f(&a, "planned_min_clearance_m"),
-        f(&b, "planned_min_clearance_m"),
-    );
-    assert!(
-        (pa - pb).abs() < 0.01,
-        "planned minimum clearance differs between two runs with the same seed: {pa} m vs {pb} m"
-    );
+    // Clearance is not compared between the runs: it is not one decision. Which way the arm dodges the sphere
+    // (turning the base, or lifting back) depends on which plans the live inputs favour, and the withdrawing
+    // sphere passes close to an arm that lifted back. 34 live runs of seed 7 on this machine: 33 planned along the
+    // keep-out (planned clearance 0.0-0.2 mm); in one the arm dodged by lifting back (q0 1.54 rad at 9.5 s, against
+    // 1.15-1.37 in four others) and its plans ran up to 18.2 mm into the 4 cm keep-out while the sphere came toward
+    // it (mesh clearance 31.3 mm); a CI run showed the same (-19.2 mm planned, 41.8 mm on the meshes). Mesh
+    // clearance over the 34 runs: 31.3-66.9 mm. What a seed fixes bit for bit is shown by
+    // replaying_a_recorded_demo_into_a_fresh_planner_gives_the_same_segments (this scenario, lock-step).
+    // So each run must keep the safety distance on the meshes.
     for (name, v) in [("mo-a", &a), ("mo-b", &b)] {
         let c = f(v, "min_clearance_m");
         assert!(
