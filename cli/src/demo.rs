@@ -141,7 +141,7 @@ fn loopback_for_run() -> Ipv4Addr {
 
 pub fn run(args: Args) -> anyhow::Result<u8> {
     let summary = run_summary(&args)?;
-    Ok(if summary.success { 0 } else { 1 })
+    Ok(if summary.run.success { 0 } else { 1 })
 }
 
 /// The iceoryx2 domain of this process's demo run (one run at a time per process): `urcem bench reaction` watches
@@ -214,14 +214,14 @@ pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
     // a millisecond.
     if let Some(k) = ended.planner_killed_at {
         let until = ended.planner_restarted_at.unwrap_or(f64::INFINITY);
-        summary.rest_after_planner_kill_s = mon
+        summary.run.rest_after_planner_kill_s = mon
             .cmd_speed
             .iter()
             .find(|(t, v)| *t >= k && *t < until && *v < 1e-6)
             .map(|(t, _)| t - k);
     }
     if let Some(r) = ended.planner_restarted_at {
-        summary.goals_after_restart = Some(counted.iter().filter(|g| g.t >= r).count());
+        summary.run.goals_after_restart = Some(counted.iter().filter(|g| g.t >= r).count());
     }
     // Claims younger than the confirmation window at the end stay unjudged (the goals themselves are the truth's).
     let false_claim = ended.false_claim.or_else(|| {
@@ -233,11 +233,11 @@ pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
         ended.failure,
         &mon.truth,
         false_claim,
-        summary.goals.iter().all(|g| g.reached),
+        summary.run.goals.iter().all(|g| g.reached),
         mon.joint_states(),
     );
-    summary.success = failure.is_none();
-    summary.failure = failure;
+    summary.run.success = failure.is_none();
+    summary.run.failure = failure;
     print!("{}", summary.table());
     let png = out.join("demo.png");
     if let Err(e) = summary::plot(&png, &scene, &mon) {

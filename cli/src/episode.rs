@@ -139,9 +139,9 @@ pub fn run_config(mut cfg: EpisodeConfig) -> anyhow::Result<Outcome> {
         step = ep.step_with(None);
     }
     let mut summary = ep.summary();
-    summary.planner_tick_p50_ms = plan_ms;
-    summary.planner_tick_p99_ms = plan_ms;
-    summary.planner_ticks = 1;
+    summary.run.planner_tick_p50_ms = plan_ms;
+    summary.run.planner_tick_p99_ms = plan_ms;
+    summary.run.planner_ticks = 1;
     Ok(Outcome {
         summary,
         tick_ms: vec![plan_ms],
@@ -163,5 +163,5 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     } else {
         print!("{}", s.table());
     }
-    Ok(if s.success { 0 } else { 1 })
+    Ok(if s.run.success { 0 } else { 1 })
 }

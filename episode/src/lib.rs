@@ -45,7 +45,7 @@ use sim_backend::standin::worldmodel::SceneModel;
 use sim_backend::world::{Scene, TaskKind};
 
 pub use scenario::{GoalEvent, Scenario};
-pub use summary::{EpisodeSummary, GoalResult};
+pub use summary::{EpisodeSummary, GoalResult, RunSummary};
 
 use mocap::SimMocap;
 
@@ -723,54 +723,54 @@ impl Episode {
         let tick = stats::Summary::of(&mut t.tick_ms.clone());
         let duration_s = self.time_s();
         EpisodeSummary {
-            scenario: self.scene.name.clone(),
-            success: failure.is_none() && self.done,
-            failure: if self.done {
-                failure
-            } else {
-                Some("not finished".into())
+            run: RunSummary {
+                scenario: self.scene.name.clone(),
+                success: failure.is_none() && self.done,
+                failure: if self.done {
+                    failure
+                } else {
+                    Some("not finished".into())
+                },
+                goals,
+                collisions: t.collisions,
+                protective_stops: t.protective_stops,
+                min_clearance_m: t.min_clearance,
+                min_self_clearance_m: t.min_self_clearance,
+                min_clearance_part: t.min_clearance_at.as_ref().map(|a| a.0.clone()),
+                min_clearance_body: t.min_clearance_at.as_ref().map(|a| a.1.clone()),
+                min_self_clearance_parts: t.min_self_parts.clone(),
+                min_pushable_clearance_m: t.min_pushable_clearance,
+                planned_min_clearance_m: t.planned_min_clearance,
+                truth_frames: t.truth_frames,
+                truth_steps_missed: 0,
+                truth_steps: t.truth_steps,
+                planner_tick_p50_ms: finite_or_zero(tick.p50),
+                planner_tick_p99_ms: finite_or_zero(tick.p99),
+                planner_ticks: t.planner_ticks,
+                servo_period_err_p99_us: 0.0,
+                servo_overruns: 0,
+                reaction_latency_p50_ms: None,
+                reaction_latency_p99_ms: None,
+                reaction_latency_max_ms: None,
+                reactions: 0,
+                invalid_obstacles_max: t.invalid_obstacles_max,
+                max_tracking_err_rad: t.max_tracking,
+                max_cmd_accel_rad_s2: t.max_cmd_acc,
+                max_cmd_vel_rad_s: t.max_cmd_vel,
+                rest_after_planner_kill_s: None,
+                goals_after_restart: None,
+                goals_reached_before_restart: None,
+                resumed_at_goal: None,
+                mocap_stops: t.mocap_stops.len(),
+                mocap_lost_bodies: t.mocap_stops.iter().map(|(_, b)| b.clone()).collect(),
+                rest_after_mocap_loss_s: summary::rest_after_first_stop(
+                    &t.mocap_stops,
+                    &t.cmd_speed,
+                ),
+                duration_s,
+                seed: self.seed,
+                protective_stop_causes: t.stop_causes.clone(),
             },
-            goals,
-            collisions: t.collisions,
-            protective_stops: t.protective_stops,
-            min_clearance_m: t.min_clearance,
-            min_self_clearance_m: t.min_self_clearance,
-            min_clearance_part: t.min_clearance_at.as_ref().map(|a| a.0.clone()),
-            min_clearance_body: t.min_clearance_at.as_ref().map(|a| a.1.clone()),
-            min_self_clearance_parts: t.min_self_parts.clone(),
-            min_pushable_clearance_m: t.min_pushable_clearance,
-            planned_min_clearance_m: t.planned_min_clearance,
-            truth_frames: t.truth_frames,
-            truth_steps_missed: 0,
-            truth_steps: t.truth_steps,
-            planner_tick_p50_ms: finite_or_zero(tick.p50),
-            planner_tick_p99_ms: finite_or_zero(tick.p99),
-            planner_ticks: t.planner_ticks,
-            servo_period_err_p99_us: 0.0,
-            servo_overruns: 0,
-            reaction_latency_p50_ms: None,
-            reaction_latency_p99_ms: None,
-            reaction_latency_max_ms: None,
-            reactions: 0,
-            invalid_obstacles_max: t.invalid_obstacles_max,
-            max_tracking_err_rad: t.max_tracking,
-            max_cmd_accel_rad_s2: t.max_cmd_acc,
-            max_cmd_vel_rad_s: t.max_cmd_vel,
-            rest_after_planner_kill_s: None,
-            goals_after_restart: None,
-            goals_reached_before_restart: None,
-            resumed_at_goal: None,
-            mocap_stops: t.mocap_stops.len(),
-            mocap_lost_bodies: t.mocap_stops.iter().map(|(_, b)| b.clone()).collect(),
-            rest_after_mocap_loss_s: t.mocap_stops.first().and_then(|(t0, _)| {
-                t.cmd_speed
-                    .iter()
-                    .find(|(t, v)| t >= t0 && *v < 1e-6)
-                    .map(|(t, _)| t - t0)
-            }),
-            duration_s,
-            seed: self.seed,
-            protective_stop_causes: t.stop_causes.clone(),
             wall_s: self.wall_s,
             realtime_factor: if self.wall_s > 0.0 {
                 duration_s / self.wall_s

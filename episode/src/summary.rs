@@ -16,69 +16,72 @@ pub struct GoalResult {
     pub at_s: Option<f64>,
 }
 
-/// The result of an episode: every key of `urcem demo`'s summary with the same meaning, from the simulated world
-/// (goals judged on the true joint positions, true clearance and contacts and protective stops from urcem-sim's
-/// controller), plus what only an episode has (`wall_s`, `realtime_factor`, `protective_stop_causes`).
-///
-/// Deterministic from the seed, bit for bit, except the wall-clock figures `planner_tick_p50_ms`,
-/// `planner_tick_p99_ms`, `wall_s` and `realtime_factor` ([`EpisodeSummary::deterministic`] zeroes them).
+/// The keys every run's summary has, live (`urcem demo`'s `summary.json`: the CLI's `DemoSummary`) or simulated
+/// (an [`EpisodeSummary`]), with one meaning each: declared once, so the two cannot drift. The verdict keys
+/// (goals, collisions, clearances, protective stops) come from the simulated world's truth in both: urcem-sim's
+/// `WorldTruth` in the demo, the controller's snapshot in an episode.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct EpisodeSummary {
+pub struct RunSummary {
     /// Scenario (scene) name.
     pub scenario: String,
     /// Whether the scenario's success criteria hold.
     pub success: bool,
     /// Why not, when it failed.
     pub failure: Option<String>,
-    /// Goals (or pads) in turn.
+    /// Goals (or pads) in turn, judged on the true joint positions.
     pub goals: Vec<GoalResult>,
     /// Transitions into contact on the truth's meshes (obstacles or self, signed distance < 0).
     pub collisions: u32,
-    /// Protective stops of the simulated controller.
+    /// Protective stops of the simulated controller; any one fails the run.
     pub protective_stops: u32,
+    /// Each protective stop: when and why (the simulated controller's cause; in the demo also the body and part).
+    pub protective_stop_causes: Vec<String>,
     /// Minimum mesh clearance over the run: the truth's (`sim_backend::world::truth`: UR's official collision
-    /// meshes as convex hulls plus the tool's shapes) smallest signed distance to any scene obstacle, m. This is
-    /// what the safety distance is judged on.
+    /// meshes as convex hulls plus the tool's shapes, against the scene's true bodies) smallest signed distance to
+    /// any scene obstacle, m. This is what the safety distance is judged on; null when no truth was received.
     pub min_clearance_m: f64,
-    /// Minimum self clearance over the run: the truth's smallest signed distance between the arm's own
-    /// non-adjacent parts, m (reported apart: base and upper arm hulls sit ~17 mm apart by construction).
-    pub min_self_clearance_m: f64,
-    /// The robot part (official mesh or tool shape) at `min_clearance_m` (None: no obstacles).
+    /// The robot part (official mesh or tool shape) at `min_clearance_m` (None: no obstacles, or no truth).
     pub min_clearance_part: Option<String>,
     /// The scene body at `min_clearance_m`.
     pub min_clearance_body: Option<String>,
+    /// Minimum self clearance over the run: the truth's smallest signed distance between the arm's own
+    /// non-adjacent parts, m (reported apart: base and upper arm hulls sit ~17 mm apart by construction).
+    pub min_self_clearance_m: f64,
     /// The two parts at `min_self_clearance_m`.
     pub min_self_clearance_parts: Option<[String; 2]>,
-    /// Minimum mesh clearance to the pushables, m (infinite: none).
+    /// Minimum mesh clearance to the pushables, m (infinite, null in JSON: none); pushing touches them by design.
     pub min_pushable_clearance_m: f64,
-    /// Lowest clearance along the planner's best plans (its capsules against the obstacles it believes in), m:
-    /// what was planned, never judged on.
+    /// Lowest clearance along the planner's best plans (its capsules against the obstacles it believes in, less the
+    /// distance plans keep), m: what was planned, never judged on.
     pub planned_min_clearance_m: f64,
-    /// Controller cycles whose truth the summary covers (every cycle: an episode misses none).
+    /// Truth frames the summary covers (an episode covers every controller cycle).
     pub truth_frames: u64,
-    /// Truth steps missed (always 0 in an episode: kept for the demo's keys).
+    /// Simulator steps no received truth frame reported, between the first and the last (a minimum may lie in
+    /// them; always 0 in an episode).
     pub truth_steps_missed: u64,
-    /// First and last controller step covered.
+    /// The simulator steps of the first and the last truth frame the verdict covers (null without truth).
     pub truth_steps: Option<[u64; 2]>,
-    /// Planner tick p50 (wall clock, ms; compute time is not simulated).
+    /// Planner tick p50, ms of wall clock (compute time is not simulated in an episode).
     pub planner_tick_p50_ms: f64,
-    /// Planner tick p99 (wall clock, ms).
+    /// Planner tick p99, ms of wall clock.
     pub planner_tick_p99_ms: f64,
     /// Planner ticks.
     pub planner_ticks: usize,
-    /// Servo period error p99 (µs): 0, every servo tick runs on simulated time exactly.
+    /// Servo period error p99 (µs, absolute value): 0 in an episode, where every servo tick runs on simulated
+    /// time exactly.
     pub servo_period_err_p99_us: f64,
-    /// Servo overruns: 0 on simulated time.
+    /// Servo overruns (0 in an episode).
     pub servo_overruns: u64,
-    /// Reaction latency p50 (ms): not measured in episodes (null).
+    /// Reaction latency p50, ms (demo scenarios with a moving obstacle; null in an episode).
     pub reaction_latency_p50_ms: Option<f64>,
-    /// Reaction latency p99 (ms): not measured in episodes (null).
+    /// Reaction latency p99, ms.
     pub reaction_latency_p99_ms: Option<f64>,
-    /// Largest reaction latency (ms): not measured in episodes (null).
+    /// Largest reaction latency, ms.
     pub reaction_latency_max_ms: Option<f64>,
-    /// Reactions measured (0).
+    /// Reactions measured.
     pub reactions: usize,
-    /// Most obstacles the planner held as invalid in one tick, after every tracked body had been seen once.
+    /// Most obstacles the planner held as invalid (stale mocap, inflated) in one tick, after every tracked body had
+    /// been seen once.
     pub invalid_obstacles_max: u32,
     /// Maximum tracking error |q − planned q| while following, rad.
     pub max_tracking_err_rad: f64,
@@ -86,26 +89,38 @@ pub struct EpisodeSummary {
     pub max_cmd_accel_rad_s2: f64,
     /// Largest commanded joint velocity, rad/s.
     pub max_cmd_vel_rad_s: f64,
-    /// Fault injection of the demo (the planner is not killed in an episode): null.
+    /// Fault injection of the demo: seconds from killing the planner until the commanded velocity was zero (null
+    /// if never, and in an episode).
     pub rest_after_planner_kill_s: Option<f64>,
-    /// Null (see `rest_after_planner_kill_s`).
+    /// Fault injection of the demo: goals reached after the planner was restarted.
     pub goals_after_restart: Option<usize>,
-    /// Null (see `rest_after_planner_kill_s`).
+    /// Goals the planner had reached when it was restarted (its last status before the restart).
     pub goals_reached_before_restart: Option<u32>,
-    /// Null (see `rest_after_planner_kill_s`).
+    /// The goal index the restarted planner resumed at (its first status); equal to the goals reached before when
+    /// the progress survived the restart.
     pub resumed_at_goal: Option<u32>,
     /// Times the planner brought the arm to rest because a tracked obstacle's mocap stream was lost.
     pub mocap_stops: usize,
     /// The lost bodies, one per stop.
     pub mocap_lost_bodies: Vec<String>,
-    /// Seconds from the first mocap stop until the commanded velocity was zero.
+    /// Seconds from the first mocap stop until the commanded velocity was zero (null without a stop, or never).
     pub rest_after_mocap_loss_s: Option<f64>,
-    /// Simulated seconds the episode ran.
+    /// Seconds the run lasted (simulated seconds in an episode).
     pub duration_s: f64,
-    /// Seed (planner, arm noise, mocap noise).
+    /// Seed (planner; in an episode also the arm's and the mocap's noise).
     pub seed: u64,
-    /// Why each protective stop happened (the simulated controller's cause).
-    pub protective_stop_causes: Vec<String>,
+}
+
+/// The result of an episode: the keys of every run ([`RunSummary`], the same as `urcem demo`'s summary, with
+/// values from the simulated world), plus what only an episode has (`wall_s`, `realtime_factor`).
+///
+/// Deterministic from the seed, bit for bit, except the wall-clock figures `planner_tick_p50_ms`,
+/// `planner_tick_p99_ms`, `wall_s` and `realtime_factor` ([`EpisodeSummary::deterministic`] zeroes them).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeSummary {
+    /// The keys every run's summary has (flattened into the same JSON object).
+    #[serde(flatten)]
+    pub run: RunSummary,
     /// Wall-clock seconds the episode took.
     pub wall_s: f64,
     /// Simulated seconds per wall-clock second.
@@ -117,11 +132,13 @@ impl EpisodeSummary {
     /// and configuration.
     pub fn deterministic(&self) -> Self {
         Self {
-            planner_tick_p50_ms: 0.0,
-            planner_tick_p99_ms: 0.0,
+            run: RunSummary {
+                planner_tick_p50_ms: 0.0,
+                planner_tick_p99_ms: 0.0,
+                ..self.run.clone()
+            },
             wall_s: 0.0,
             realtime_factor: 0.0,
-            ..self.clone()
         }
     }
 
@@ -129,43 +146,31 @@ impl EpisodeSummary {
     pub fn table(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
+        let r = &self.run;
         let _ = writeln!(
             s,
             "urcem episode: {} (seed {}, {:.1} s simulated in {:.1} s, {:.1}x real time)",
-            self.scenario, self.seed, self.duration_s, self.wall_s, self.realtime_factor
+            r.scenario, r.seed, r.duration_s, self.wall_s, self.realtime_factor
         );
-        write_goal_rows(&mut s, &self.goals);
-        write_mesh_clearances(
-            &mut s,
-            "",
-            (
-                self.min_clearance_m,
-                &self.min_clearance_part,
-                &self.min_clearance_body,
-            ),
-            (self.min_self_clearance_m, &self.min_self_clearance_parts),
-        );
-        let _ = writeln!(s, "  collisions             {}", self.collisions);
-        let _ = writeln!(s, "  protective stops       {}", self.protective_stops);
-        for c in &self.protective_stop_causes {
+        write_goal_rows(&mut s, &r.goals);
+        r.write_mesh_clearances(&mut s, "");
+        let _ = writeln!(s, "  collisions             {}", r.collisions);
+        let _ = writeln!(s, "  protective stops       {}", r.protective_stops);
+        for c in &r.protective_stop_causes {
             let _ = writeln!(s, "    cause                {c}");
         }
         let _ = writeln!(
             s,
             "  planner tick           p50 {:.2} ms, p99 {:.2} ms wall ({} ticks)",
-            self.planner_tick_p50_ms, self.planner_tick_p99_ms, self.planner_ticks
+            r.planner_tick_p50_ms, r.planner_tick_p99_ms, r.planner_ticks
         );
         let _ = writeln!(
             s,
             "  max tracking error     {:.4} rad",
-            self.max_tracking_err_rad
+            r.max_tracking_err_rad
         );
-        write_mocap_lost(
-            &mut s,
-            &self.mocap_lost_bodies,
-            self.rest_after_mocap_loss_s,
-        );
-        write_result(&mut s, self.success, self.failure.as_deref());
+        r.write_mocap_lost(&mut s);
+        r.write_result(&mut s);
         s
     }
 }
@@ -196,6 +201,17 @@ pub fn goal_results(n_goals: usize, counted: &[GoalEvent], t0: f64) -> Vec<GoalR
     goals
 }
 
+/// The summary's `rest_after_mocap_loss_s` (shared by the episode's and the demo's): seconds from the first mocap
+/// stop (`stops`: time and lost body) until the commanded speed (`cmd_speed`: time and speed, in order) was zero;
+/// None without a stop, or when the arm never came to rest after it.
+pub fn rest_after_first_stop(stops: &[(f64, String)], cmd_speed: &[(f64, f64)]) -> Option<f64> {
+    let (t0, _) = stops.first()?;
+    cmd_speed
+        .iter()
+        .find(|(t, v)| t >= t0 && *v < 1e-6)
+        .map(|(t, _)| t - t0)
+}
+
 /// The summary table's goal rows (a header, then one row per goal: time from the previous, time since the start
 /// of the motion, or "not reached"), shared by the episode's and the demo's tables.
 pub fn write_goal_rows(s: &mut String, goals: &[GoalResult]) {
@@ -213,61 +229,63 @@ pub fn write_goal_rows(s: &mut String, goals: &[GoalResult]) {
     }
 }
 
-/// The summary table's mocap-loss line (nothing without a stop): stops, the lost bodies, the time to rest.
-pub fn write_mocap_lost(s: &mut String, lost_bodies: &[String], rest_s: Option<f64>) {
-    use std::fmt::Write as _;
-    if lost_bodies.is_empty() {
-        return;
+impl RunSummary {
+    /// The summary table's two mesh-clearance lines (obstacles with the nearest part and body, self with the two
+    /// parts), shared by the episode's and the demo's tables; `source` prefixes the provenance ("truth: " in the
+    /// demo).
+    pub fn write_mesh_clearances(&self, s: &mut String, source: &str) {
+        use std::fmt::Write as _;
+        let at = match (&self.min_clearance_part, &self.min_clearance_body) {
+            (Some(p), Some(b)) => format!(", {p} to '{b}'"),
+            _ => String::new(),
+        };
+        let _ = writeln!(
+            s,
+            "  min mesh clearance     {:.4} m ({source}official meshes vs obstacles{at})",
+            self.min_clearance_m
+        );
+        let pair = self
+            .min_self_clearance_parts
+            .as_ref()
+            .map_or(String::new(), |[a, b]| format!(", {a} to {b}"));
+        let _ = writeln!(
+            s,
+            "  min self clearance     {:.4} m ({source}official meshes{pair})",
+            self.min_self_clearance_m
+        );
     }
-    let mut bodies = lost_bodies.to_vec();
-    bodies.dedup();
-    let _ = writeln!(
-        s,
-        "  mocap lost             {} stop(s) ({}), at rest {} after the first",
-        lost_bodies.len(),
-        bodies.join(", "),
-        rest_s.map_or("n/a".into(), |v| format!("{v:.2} s"))
-    );
-}
 
-/// The summary table's last line: SUCCESS, or FAILED with why.
-pub fn write_result(s: &mut String, success: bool, failure: Option<&str>) {
-    use std::fmt::Write as _;
-    let _ = writeln!(
-        s,
-        "  result                 {}",
-        if success {
-            "SUCCESS".to_string()
-        } else {
-            format!("FAILED: {}", failure.unwrap_or("?"))
+    /// The summary table's mocap-loss line (nothing without a stop): stops, the lost bodies, the time to rest.
+    pub fn write_mocap_lost(&self, s: &mut String) {
+        use std::fmt::Write as _;
+        if self.mocap_lost_bodies.is_empty() {
+            return;
         }
-    );
-}
+        let mut bodies = self.mocap_lost_bodies.clone();
+        bodies.dedup();
+        let _ = writeln!(
+            s,
+            "  mocap lost             {} stop(s) ({}), at rest {} after the first",
+            self.mocap_lost_bodies.len(),
+            bodies.join(", "),
+            self.rest_after_mocap_loss_s
+                .map_or("n/a".into(), |v| format!("{v:.2} s"))
+        );
+    }
 
-/// The summary table's two mesh-clearance lines (obstacles with the nearest part and body, self with the two
-/// parts), shared by the episode's and the demo's tables; `source` prefixes the provenance ("truth: " in the demo).
-pub fn write_mesh_clearances(
-    s: &mut String,
-    source: &str,
-    (clearance, part, body): (f64, &Option<String>, &Option<String>),
-    (self_clearance, self_parts): (f64, &Option<[String; 2]>),
-) {
-    use std::fmt::Write as _;
-    let at = match (part, body) {
-        (Some(p), Some(b)) => format!(", {p} to '{b}'"),
-        _ => String::new(),
-    };
-    let _ = writeln!(
-        s,
-        "  min mesh clearance     {clearance:.4} m ({source}official meshes vs obstacles{at})"
-    );
-    let pair = self_parts
-        .as_ref()
-        .map_or(String::new(), |[a, b]| format!(", {a} to {b}"));
-    let _ = writeln!(
-        s,
-        "  min self clearance     {self_clearance:.4} m ({source}official meshes{pair})"
-    );
+    /// The summary table's last line: SUCCESS, or FAILED with why.
+    pub fn write_result(&self, s: &mut String) {
+        use std::fmt::Write as _;
+        let _ = writeln!(
+            s,
+            "  result                 {}",
+            if self.success {
+                "SUCCESS".to_string()
+            } else {
+                format!("FAILED: {}", self.failure.as_deref().unwrap_or("?"))
+            }
+        );
+    }
 }
 
 #[cfg(test)]

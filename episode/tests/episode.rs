@@ -66,9 +66,12 @@ fn a_mocap_outage_brings_the_arm_to_rest_and_the_goal_is_reached_again_once_moca
         }
     }
     let s = ep.summary();
-    assert_eq!(s.mocap_stops, 1, "{s:?}");
-    assert_eq!(s.mocap_lost_bodies, vec!["obstacle".to_string()]);
-    let rest = s.rest_after_mocap_loss_s.expect("at rest after the loss");
+    assert_eq!(s.run.mocap_stops, 1, "{s:?}");
+    assert_eq!(s.run.mocap_lost_bodies, vec!["obstacle".to_string()]);
+    let rest = s
+        .run
+        .rest_after_mocap_loss_s
+        .expect("at rest after the loss");
     assert!(rest < 1.5, "at rest {rest} s after the planner stopped");
     assert!(
         rest_at.is_some(),
@@ -78,10 +81,14 @@ fn a_mocap_outage_brings_the_arm_to_rest_and_the_goal_is_reached_again_once_moca
         speed_after_rest.iter().all(|v| *v < 1e-9),
         "held at rest until mocap returned: {speed_after_rest:?}"
     );
-    assert_eq!(s.collisions, 0);
-    assert_eq!(s.protective_stops, 0, "{:?}", s.protective_stop_causes);
+    assert_eq!(s.run.collisions, 0);
+    assert_eq!(
+        s.run.protective_stops, 0,
+        "{:?}",
+        s.run.protective_stop_causes
+    );
     assert!(
-        s.success,
+        s.run.success,
         "reached, and reached again after the sphere left: {s:?}"
     );
 }

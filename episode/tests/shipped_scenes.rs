@@ -34,22 +34,22 @@ fn every_shipped_scenario_keeps_the_safety_distance_on_the_meshes_without_a_prot
         let cfg = EpisodeConfig::demo(path, 1, &repo().join("config")).unwrap();
         let s = Episode::new(cfg).unwrap().run();
         // Tracking tolerance: every joint's worst tracking error, each moving a point by at most LEVER_M.
-        let tolerance = 6.0 * s.max_tracking_err_rad * LEVER_M;
+        let tolerance = 6.0 * s.run.max_tracking_err_rad * LEVER_M;
         eprintln!(
             "{}: mesh clearance {:.4} m, self {:.4} m, safety {safety} m, tolerance {tolerance:.5} m, stops {}",
-            scene.name, s.min_clearance_m, s.min_self_clearance_m, s.protective_stops
+            scene.name, s.run.min_clearance_m, s.run.min_self_clearance_m, s.run.protective_stops
         );
         assert_eq!(
-            s.protective_stops, 0,
+            s.run.protective_stops, 0,
             "{}: protective stops {:?}",
-            scene.name, s.protective_stop_causes
+            scene.name, s.run.protective_stop_causes
         );
-        assert_eq!(s.collisions, 0, "{}", scene.name);
+        assert_eq!(s.run.collisions, 0, "{}", scene.name);
         assert!(
-            s.min_clearance_m >= safety - tolerance,
+            s.run.min_clearance_m >= safety - tolerance,
             "{}: mesh clearance {} m below the safety distance {safety} m minus the tracking tolerance {tolerance} m",
             scene.name,
-            s.min_clearance_m
+            s.run.min_clearance_m
         );
         ran += 1;
     }

@@ -1117,7 +1117,7 @@ impl Episode {
     /// Collisions (true clearance < 0 transitions) and protective stops so far: (collisions, protective_stops).
     fn incidents(&self) -> (u32, u32) {
         let s = self.ep_ref().summary();
-        (s.collisions, s.protective_stops)
+        (s.run.collisions, s.run.protective_stops)
     }
 
     /// The state the planner's last tick planned from (the state at effect): (q (6,), qd (6,)), or None before

@@ -249,14 +249,14 @@ fn summarise(done: &[Done], scenes: &BTreeMap<String, sim_backend::world::Scene>
                 .collect();
             let n_goals = v
                 .iter()
-                .map(|d| d.row.summary.goals.len())
+                .map(|d| d.row.summary.run.goals.len())
                 .max()
                 .unwrap_or(0);
             let goal_s = (0..n_goals)
                 .map(|k| {
                     let mut t: Vec<f64> = v
                         .iter()
-                        .filter_map(|d| d.row.summary.goals.get(k).and_then(|g| g.time_s))
+                        .filter_map(|d| d.row.summary.run.goals.get(k).and_then(|g| g.time_s))
                         .collect();
                     let n = t.len();
                     (median_iqr(&mut t), n)
@@ -264,10 +264,13 @@ fn summarise(done: &[Done], scenes: &BTreeMap<String, sim_backend::world::Scene>
                 .collect();
             let mut total: Vec<f64> = v
                 .iter()
-                .filter(|d| d.row.summary.goals.iter().all(|g| g.reached))
-                .filter_map(|d| d.row.summary.goals.last().and_then(|g| g.at_s))
+                .filter(|d| d.row.summary.run.goals.iter().all(|g| g.reached))
+                .filter_map(|d| d.row.summary.run.goals.last().and_then(|g| g.at_s))
                 .collect();
-            let mut clear: Vec<f64> = v.iter().map(|d| d.row.summary.min_clearance_m).collect();
+            let mut clear: Vec<f64> = v
+                .iter()
+                .map(|d| d.row.summary.run.min_clearance_m)
+                .collect();
             let mut ticks: Vec<f64> = v.iter().flat_map(|d| d.tick_ms.iter().copied()).collect();
             let tick = super::stats::Summary::of(&mut ticks);
             let p = scenes.get(&scene).map(|s| &s.planner);
@@ -281,13 +284,13 @@ fn summarise(done: &[Done], scenes: &BTreeMap<String, sim_backend::world::Scene>
             clear.sort_by(f64::total_cmp);
             Cell {
                 episodes: v.len(),
-                successes: v.iter().filter(|d| d.row.summary.success).count(),
+                successes: v.iter().filter(|d| d.row.summary.run.success).count(),
                 goal_s,
                 total_s: median_iqr(&mut total),
                 min_clearance_m: clear.first().copied().unwrap_or(f64::NAN),
                 median_min_clearance_m: percentile(&clear, 0.5),
-                collisions: v.iter().map(|d| d.row.summary.collisions).sum(),
-                protective_stops: v.iter().map(|d| d.row.summary.protective_stops).sum(),
+                collisions: v.iter().map(|d| d.row.summary.run.collisions).sum(),
+                protective_stops: v.iter().map(|d| d.row.summary.run.protective_stops).sum(),
                 tick_p50_ms: tick.p50,
                 tick_p99_ms: tick.p99,
                 // The thesis timed its CEM's MPC tick on collision_avoidance's parameters.
@@ -603,15 +606,15 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
                             job.method,
                             overrides_label(&job.overrides),
                             job.seed,
-                            if d.row.summary.success {
+                            if d.row.summary.run.success {
                                 "ok".to_string()
                             } else {
                                 format!(
                                     "FAILED: {}",
-                                    d.row.summary.failure.as_deref().unwrap_or("?")
+                                    d.row.summary.run.failure.as_deref().unwrap_or("?")
                                 )
                             },
-                            d.row.summary.duration_s,
+                            d.row.summary.run.duration_s,
                             d.row.summary.wall_s,
                             start.elapsed().as_secs_f64()
                         ),

@@ -123,17 +123,17 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             steps,
             iterations,
             threads: args.threads,
-            sim_s: s.duration_s,
+            sim_s: s.run.duration_s,
             wall_s,
-            sim_per_wall: s.duration_s / wall_s,
+            sim_per_wall: s.run.duration_s / wall_s,
             cpu_s,
-            sim_per_cpu: s.duration_s / cpu_s,
-            planner_ticks: s.planner_ticks,
+            sim_per_cpu: s.run.duration_s / cpu_s,
+            planner_ticks: s.run.planner_ticks,
             tick_median_ms: t.p50,
             tick_p99_ms: t.p99,
             tick_max_ms: t.max,
-            success: s.success,
-            goals_reached: s.goals.iter().filter(|g| g.reached).count(),
+            success: s.run.success,
+            goals_reached: s.run.goals.iter().filter(|g| g.reached).count(),
         });
     }
     let load_after = load_average();

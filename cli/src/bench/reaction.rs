@@ -211,7 +211,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         }
         runs.push(SeedRun {
             seed,
-            duration_s: summary.duration_s,
+            duration_s: summary.run.duration_s,
             pipeline: Stat::of(&summary.reaction_samples_ms),
             truth: Stat::of(&true_ms),
             truth_samples: observed
@@ -225,10 +225,10 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             lost: observed.lost,
             truth_frames: observed.frames,
             truth_frames_missed: observed.missed_frames,
-            collisions: summary.collisions,
-            protective_stops: summary.protective_stops,
-            min_clearance_m: summary.min_clearance_m,
-            planner_tick_p99_ms: summary.planner_tick_p99_ms,
+            collisions: summary.run.collisions,
+            protective_stops: summary.run.protective_stops,
+            min_clearance_m: summary.run.min_clearance_m,
+            planner_tick_p99_ms: summary.run.planner_tick_p99_ms,
         });
         pipeline.extend_from_slice(&summary.reaction_samples_ms);
         replan.extend_from_slice(&summary.replan_samples_ms);

@@ -10,68 +10,15 @@ use sim_backend::world::{Scene, Shape};
 use super::monitor::{GoalEvent, Monitor};
 use crate::bench::stats::Summary;
 
-/// One goal of the scenario: the episodes' type (the same keys in both summaries).
-pub use episode::summary::GoalResult;
+use episode::summary::RunSummary;
 
-/// The demo's result (`--json`).
+/// The demo's result (`--json`): the keys every run's summary has ([`RunSummary`], the same as `urcem episode`'s),
+/// plus the reaction samples `urcem bench reaction` reads (not in the JSON).
 #[derive(Debug, Clone, Serialize)]
 pub struct DemoSummary {
-    /// Scenario name.
-    pub scenario: String,
-    /// Whether the scenario's success criteria hold.
-    pub success: bool,
-    /// Why not, when it failed.
-    pub failure: Option<String>,
-    /// Goals (or pads) in turn.
-    pub goals: Vec<GoalResult>,
-    /// Transitions into contact on the truth's meshes (obstacles or self, signed distance < 0), from urcem-sim's
-    /// `WorldTruth`.
-    pub collisions: u32,
-    /// Protective stops of the simulated controller (the truth's count); any one fails the run.
-    pub protective_stops: u32,
-    /// Each protective stop: when, why, which body and part (from the truth).
-    pub protective_stop_causes: Vec<String>,
-    /// Minimum mesh clearance over the run: the truth's (UR's official collision meshes as convex hulls plus the
-    /// tool's shapes, against the scene's true bodies) smallest signed distance to any obstacle, m. The same
-    /// quantity as `urcem episode`'s `min_clearance_m`; null when no truth was received.
-    pub min_clearance_m: f64,
-    /// The robot part and the obstacle of `min_clearance_m`.
-    pub min_clearance_part: Option<String>,
-    /// See `min_clearance_part`.
-    pub min_clearance_body: Option<String>,
-    /// Minimum self clearance over the run (the truth's meshes of links without a common joint), m.
-    pub min_self_clearance_m: f64,
-    /// The two parts of `min_self_clearance_m`.
-    pub min_self_clearance_parts: Option<[String; 2]>,
-    /// Minimum clearance to the pushable objects (the truth's), m; pushing touches them by design.
-    pub min_pushable_clearance_m: f64,
-    /// Lowest clearance along the planner's best plans (its capsules against the obstacles it believes in), m: what
-    /// was planned, not what happened.
-    pub planned_min_clearance_m: f64,
-    /// WorldTruth frames the demo received.
-    pub truth_frames: u64,
-    /// Simulator steps no received frame reported (between the first and the last): a minimum may lie in them.
-    pub truth_steps_missed: u64,
-    /// The simulator steps of the first and the last truth frame the verdict covers (null without truth).
-    pub truth_steps: Option<[u64; 2]>,
-    /// Planner tick p50, ms.
-    pub planner_tick_p50_ms: f64,
-    /// Planner tick p99, ms.
-    pub planner_tick_p99_ms: f64,
-    /// Planner ticks.
-    pub planner_ticks: usize,
-    /// Servo period error p99 (µs, absolute value).
-    pub servo_period_err_p99_us: f64,
-    /// Servo overruns.
-    pub servo_overruns: u64,
-    /// Reaction latency p50, ms (scenarios with a moving obstacle).
-    pub reaction_latency_p50_ms: Option<f64>,
-    /// Reaction latency p99, ms.
-    pub reaction_latency_p99_ms: Option<f64>,
-    /// Largest reaction latency, ms.
-    pub reaction_latency_max_ms: Option<f64>,
-    /// Reactions measured.
-    pub reactions: usize,
+    /// The keys every run's summary has (flattened into the same JSON object).
+    #[serde(flatten)]
+    pub run: RunSummary,
     /// Every reaction latency, ms, in order (for `urcem bench reaction`; not in the JSON).
     #[serde(skip)]
     pub reaction_samples_ms: Vec<f64>,
@@ -83,34 +30,6 @@ pub struct DemoSummary {
     /// `urcem bench reaction`; not in the JSON).
     #[serde(skip)]
     pub reaction_at_ns: Vec<(u64, u64)>,
-    /// Most obstacles the planner held as invalid (stale mocap, inflated) in one tick, after every tracked body had
-    /// been seen once.
-    pub invalid_obstacles_max: u32,
-    /// Maximum tracking error |q − planned q| while following, rad.
-    pub max_tracking_err_rad: f64,
-    /// Largest commanded joint acceleration, rad/s².
-    pub max_cmd_accel_rad_s2: f64,
-    /// Largest commanded joint velocity, rad/s.
-    pub max_cmd_vel_rad_s: f64,
-    /// Fault injection: seconds from killing the planner until the commanded velocity was zero (null if never).
-    pub rest_after_planner_kill_s: Option<f64>,
-    /// Fault injection: goals reached after the planner was restarted.
-    pub goals_after_restart: Option<usize>,
-    /// Goals the planner had reached when it was restarted (its last status before the restart).
-    pub goals_reached_before_restart: Option<u32>,
-    /// The goal index the restarted planner resumed at (its first status); equal to the goals reached before when
-    /// the progress survived the restart.
-    pub resumed_at_goal: Option<u32>,
-    /// Times the planner brought the arm to rest because a tracked obstacle's mocap stream was lost.
-    pub mocap_stops: usize,
-    /// The lost bodies, one per stop.
-    pub mocap_lost_bodies: Vec<String>,
-    /// Seconds from the first mocap stop until the commanded velocity was zero (null without a stop, or never).
-    pub rest_after_mocap_loss_s: Option<f64>,
-    /// Duration of the run, s.
-    pub duration_s: f64,
-    /// Seed.
-    pub seed: u64,
 }
 
 impl DemoSummary {
@@ -132,7 +51,7 @@ impl DemoSummary {
         let per = Summary::of(&mut per);
         let reaction = Summary::of(&mut m.reaction_ms.clone());
         let opt = |v: f64| if v.is_finite() { Some(v) } else { None };
-        Self {
+        let run = RunSummary {
             scenario: scenario.to_string(),
             success: false,
             failure: None,
@@ -167,10 +86,6 @@ impl DemoSummary {
             reaction_latency_p99_ms: opt(reaction.p99),
             reaction_latency_max_ms: opt(reaction.max),
             reactions: reaction.n,
-            reaction_samples_ms: m.reaction_ms.clone(),
-            // (A reaction still pending at the end has its replan time but no reaction: left out.)
-            replan_samples_ms: m.replan_ms[..m.replan_ms.len().min(m.reaction_ms.len())].to_vec(),
-            reaction_at_ns: m.reaction_at_ns.clone(),
             invalid_obstacles_max: m.invalid_obstacles_max,
             max_tracking_err_rad: m.samples.iter().map(|s| s.tracking_err).fold(0.0, f64::max),
             max_cmd_accel_rad_s2: m.max_cmd_accel,
@@ -181,14 +96,19 @@ impl DemoSummary {
             resumed_at_goal: m.planner_restarts.first().map(|r| r.2),
             mocap_stops: m.mocap_stops.len(),
             mocap_lost_bodies: m.mocap_stops.iter().map(|(_, b)| b.clone()).collect(),
-            rest_after_mocap_loss_s: m.mocap_stops.first().and_then(|(t0, _)| {
-                m.cmd_speed
-                    .iter()
-                    .find(|(t, v)| t >= t0 && *v < 1e-6)
-                    .map(|(t, _)| t - t0)
-            }),
+            rest_after_mocap_loss_s: episode::summary::rest_after_first_stop(
+                &m.mocap_stops,
+                &m.cmd_speed,
+            ),
             duration_s,
             seed,
+        };
+        Self {
+            run,
+            reaction_samples_ms: m.reaction_ms.clone(),
+            // (A reaction still pending at the end has its replan time but no reaction: left out.)
+            replan_samples_ms: m.replan_ms[..m.replan_ms.len().min(m.reaction_ms.len())].to_vec(),
+            reaction_at_ns: m.reaction_at_ns.clone(),
         }
     }
 
@@ -196,84 +116,71 @@ impl DemoSummary {
     pub fn table(&self) -> String {
         use std::fmt::Write;
         let mut s = String::new();
+        let r = &self.run;
         let _ = writeln!(
             s,
             "urcem demo: {} (seed {}, {:.1} s)",
-            self.scenario, self.seed, self.duration_s
+            r.scenario, r.seed, r.duration_s
         );
-        episode::summary::write_goal_rows(&mut s, &self.goals);
+        episode::summary::write_goal_rows(&mut s, &r.goals);
         let fmt =
             |v: Option<f64>, unit: &str| v.map_or("n/a".to_string(), |v| format!("{v:.2} {unit}"));
-        episode::summary::write_mesh_clearances(
-            &mut s,
-            "truth: ",
-            (
-                self.min_clearance_m,
-                &self.min_clearance_part,
-                &self.min_clearance_body,
-            ),
-            (self.min_self_clearance_m, &self.min_self_clearance_parts),
-        );
+        r.write_mesh_clearances(&mut s, "truth: ");
         let _ = writeln!(
             s,
             "  min planned clearance  {:.4} m (planner's capsules along its best plans)",
-            self.planned_min_clearance_m
+            r.planned_min_clearance_m
         );
         let _ = writeln!(
             s,
             "  collisions             {} (truth: contact on the official meshes)",
-            self.collisions
+            r.collisions
         );
         let _ = writeln!(
             s,
             "  protective stops       {} (truth: the simulated controller)",
-            self.protective_stops
+            r.protective_stops
         );
-        for c in &self.protective_stop_causes {
+        for c in &r.protective_stop_causes {
             let _ = writeln!(s, "    {c}");
         }
         let _ = writeln!(
             s,
             "  truth                  {} WorldTruth frames, {} steps missed",
-            self.truth_frames, self.truth_steps_missed
+            r.truth_frames, r.truth_steps_missed
         );
         let _ = writeln!(
             s,
             "  planner tick           p50 {:.2} ms, p99 {:.2} ms ({} ticks)",
-            self.planner_tick_p50_ms, self.planner_tick_p99_ms, self.planner_ticks
+            r.planner_tick_p50_ms, r.planner_tick_p99_ms, r.planner_ticks
         );
         let _ = writeln!(
             s,
             "  servo period error     p99 {:.0} µs, {} overruns",
-            self.servo_period_err_p99_us, self.servo_overruns
+            r.servo_period_err_p99_us, r.servo_overruns
         );
         let _ = writeln!(
             s,
             "  reaction latency       p50 {}, p99 {}, max {} ({} reactions)",
-            fmt(self.reaction_latency_p50_ms, "ms"),
-            fmt(self.reaction_latency_p99_ms, "ms"),
-            fmt(self.reaction_latency_max_ms, "ms"),
-            self.reactions
+            fmt(r.reaction_latency_p50_ms, "ms"),
+            fmt(r.reaction_latency_p99_ms, "ms"),
+            fmt(r.reaction_latency_max_ms, "ms"),
+            r.reactions
         );
         let _ = writeln!(
             s,
             "  max tracking error     {:.4} rad",
-            self.max_tracking_err_rad
+            r.max_tracking_err_rad
         );
-        episode::summary::write_mocap_lost(
-            &mut s,
-            &self.mocap_lost_bodies,
-            self.rest_after_mocap_loss_s,
-        );
-        if let (Some(before), Some(at)) = (self.goals_reached_before_restart, self.resumed_at_goal)
-        {
+        r.write_mocap_lost(&mut s);
+        if let (Some(before), Some(at)) = (r.goals_reached_before_restart, r.resumed_at_goal) {
             let _ = writeln!(
                 s,
                 "  planner restart        {before} goal(s) reached before, resumed at goal {}",
                 at + 1
             );
         }
-        episode::summary::write_result(&mut s, self.success, self.failure.as_deref());
+        r.write_result(&mut s);
         s
     }
 }
