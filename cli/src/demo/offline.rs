@@ -15,6 +15,8 @@ pub struct OfflineState {
     published_at: Option<u64>,
     end_ns: u64,
     pub error: Option<String>,
+    /// The "not at the goal" warning was logged (once: the loop asks every pass until the run times out).
+    warned_off_goal: bool,
 }
 
 impl OfflineState {
@@ -114,7 +116,8 @@ impl OfflineState {
             return false;
         };
         let ok = pe < g.pos_tolerance && re < g.rot_tolerance;
-        if !ok && self.error.is_none() {
+        if !ok && self.error.is_none() && !self.warned_off_goal {
+            self.warned_off_goal = true;
             tracing::warn!(
                 pos_err_m = pe,
                 rot_err_rad = re,
