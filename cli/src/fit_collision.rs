@@ -169,6 +169,7 @@ fn capsule_on_line(pts: &[DVec3], c: DVec3, u: DVec3) -> (Capsule, f64) {
 }
 
 /// Nelder–Mead over the axis line: direction `u0` tilted by (p0, p1), point `c0` moved by (p2, p3) across it.
+#[derive(Clone, Copy)]
 struct LineProblem<'a> {
     pts: &'a [DVec3],
     c0: DVec3,
@@ -208,6 +209,14 @@ pub fn fit_one(pts: &[DVec3]) -> Capsule {
         .into_iter()
         .max_by(|a, b| a.dot(pa).abs().total_cmp(&b.dot(pa).abs()))
         .expect("three axes");
+    // the simplex's initial offset across the axis: a twentieth of the points' extent
+    let scale = {
+        let (lo, hi) = pts.iter().fold(
+            (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
+            |(l, h), p| (l.min(*p), h.max(*p)),
+        );
+        (hi - lo).length().max(1e-3)
+    };
     for u0 in [pa, frame_axis] {
         let e1 = u0.any_orthonormal_vector();
         let e2 = u0.cross(e1);
@@ -217,13 +226,6 @@ pub fn fit_one(pts: &[DVec3]) -> Capsule {
             u0,
             e1,
             e2,
-        };
-        let scale = {
-            let (lo, hi) = pts.iter().fold(
-                (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)),
-                |(l, h), p| (l.min(*p), h.max(*p)),
-            );
-            (hi - lo).length().max(1e-3)
         };
         let x0 = vec![0.0; 4];
         let mut simplex = vec![x0.clone()];
@@ -241,13 +243,6 @@ pub fn fit_one(pts: &[DVec3]) -> Capsule {
         let p = match &res {
             Ok(r) => r.state().get_best_param().cloned().unwrap_or(x0),
             Err(_) => x0,
-        };
-        let prob = LineProblem {
-            pts,
-            c0: c,
-            u0,
-            e1,
-            e2,
         };
         let (lc, lu) = prob.line(&p);
         let cand = capsule_on_line(pts, lc, lu);

@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use sim_backend::standin::arm::{ArmConfig, MotionCommand, StopCause, robot_mode};
 use sim_backend::standin::clock::Pacing;
-use sim_backend::standin::controller::{ControllerConfig, Event, Persona};
+use sim_backend::standin::controller::{ControllerConfig, Event, Persona, Snapshot};
 use sim_backend::standin::model::ArmModel;
 use sim_backend::standin::server::{self, SimConfig, SimHandle};
 use sim_backend::standin::worldmodel::SceneModel;
@@ -81,25 +81,26 @@ fn floats(s: &str) -> Vec<f64> {
         .collect()
 }
 
-/// Record every snapshot's (time in µs → actual_q) while `stop` is false.
-fn recorder(
+/// Record every snapshot (oldest first), as `each` makes of it, while `stop` is false.
+fn record<T: Send + 'static>(
     h: &SimHandle,
     stop: Arc<AtomicBool>,
-) -> std::thread::JoinHandle<HashMap<u64, [f64; 6]>> {
+    each: fn(&Snapshot) -> T,
+) -> std::thread::JoinHandle<Vec<T>> {
     let shared = h.shared.clone();
     std::thread::spawn(move || {
-        let mut map = HashMap::new();
+        let mut out = Vec::new();
         let mut last = shared.latest().tick;
         let mut buf = Vec::new();
         while !stop.load(Ordering::SeqCst) {
             buf.clear();
             shared.wait_newer(last, Duration::from_millis(50), &mut buf);
             for s in &buf {
-                map.insert(s.time_ns / 1000, s.actual_q);
+                out.push(each(s));
                 last = s.tick;
             }
         }
-        map
+        out
     })
 }
 
@@ -109,30 +110,6 @@ struct Cycle {
     time_ns: u64,
     target_qd: [f64; 6],
     actual_qd: [f64; 6],
-}
-
-/// Record every snapshot (oldest first) while `stop` is false.
-fn cycle_recorder(h: &SimHandle, stop: Arc<AtomicBool>) -> std::thread::JoinHandle<Vec<Cycle>> {
-    let shared = h.shared.clone();
-    std::thread::spawn(move || {
-        let mut cycles = Vec::new();
-        let mut last = shared.latest().tick;
-        let mut buf = Vec::new();
-        while !stop.load(Ordering::SeqCst) {
-            buf.clear();
-            shared.wait_newer(last, Duration::from_millis(50), &mut buf);
-            for s in &buf {
-                cycles.push(Cycle {
-                    tick: s.tick,
-                    time_ns: s.time_ns,
-                    target_qd: s.target_qd,
-                    actual_qd: s.actual_qd,
-                });
-                last = s.tick;
-            }
-        }
-        cycles
-    })
 }
 
 #[test]
@@ -145,7 +122,8 @@ fn ur_rtde_receive_reads_actual_q_and_timestamp_at_500_hz() {
         t: 0.0,
     });
     let stop = Arc::new(AtomicBool::new(false));
-    let rec = recorder(&h, stop.clone());
+    // (time in µs → actual_q) of every cycle
+    let rec = record(&h, stop.clone(), |s| (s.time_ns / 1000, s.actual_q));
     let csv = std::env::temp_dir().join(format!("urcem-ur-rtde-{}.csv", std::process::id()));
     let out = run_py(&[
         script("ur_rtde_receive.py").to_str().unwrap(),
@@ -156,7 +134,7 @@ fn ur_rtde_receive_reads_actual_q_and_timestamp_at_500_hz() {
         "actual_q",
     ]);
     stop.store(true, Ordering::SeqCst);
-    let sim_q = rec.join().unwrap();
+    let sim_q: HashMap<u64, [f64; 6]> = rec.join().unwrap().into_iter().collect();
     // The last values the getters returned are exactly the sim's state at that timestamp.
     let ts: f64 = out["timestamp"].parse().unwrap();
     let q = floats(&out["actual_q"]);
@@ -467,7 +445,12 @@ fn ur_rtde_control_speedj_then_speedstop_brakes_within_the_acceleration() {
     // not on ur_rtde's startFileRecording, whose rows under load mix fields of different packets after a burst of
     // caught-up cycles.
     let stop = Arc::new(AtomicBool::new(false));
-    let rec = cycle_recorder(&h, stop.clone());
+    let rec = record(&h, stop.clone(), |s| Cycle {
+        tick: s.tick,
+        time_ns: s.time_ns,
+        target_qd: s.target_qd,
+        actual_qd: s.actual_qd,
+    });
     let (out, dir) = control("127.0.0.33", "speed", &[]);
     stop.store(true, Ordering::SeqCst);
     let cycles = rec.join().unwrap();

@@ -8,7 +8,8 @@
 //! With the feature `harness`, the pieces the tests against urcem-sim share with the CLI's benches (`urcem bench
 //! servo`, `urcem bench faults`; the CLI is the one non-test user, a binary): a urcem-sim child process
 //! (`sim::Sim`), the servo config those runs use, and a planner stand-in publishing segments
-//! (`segments::SegmentSource`). The production libraries carry none of it.
+//! (`segments::SegmentSource`). With `frames` (part of `harness`), synthetic frames for the tests of their
+//! consumers (`truth::frame`). The production libraries carry none of it.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -20,6 +21,8 @@ pub mod rng;
 pub mod segments;
 #[cfg(feature = "harness")]
 pub mod sim;
+#[cfg(feature = "frames")]
+pub mod truth;
 
 /// Why a harness piece ([`sim::Sim`], [`segments::SegmentSource`]) could not start.
 #[cfg(feature = "harness")]

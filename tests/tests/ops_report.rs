@@ -10,9 +10,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use ops_common::*;
-use shm_types::{
-    CONTACT_OBSTACLE, Frame, NO_BODY, StopCauseCode, TruthBodyKind, WorldTruth, name_to_bytes,
-};
+use shm_types::{StopCauseCode, WorldTruth};
 
 fn record(
     dir: &std::path::Path,
@@ -210,31 +208,12 @@ fn publish_truth(domain: &str, stop: Arc<AtomicBool>) -> std::thread::JoinHandle
                 std::thread::sleep(Duration::from_micros(200));
                 continue;
             }
-            let mut f = WorldTruth::zeroed();
-            f.step = k;
-            f.header.stamp_ns = shm_types::clock::monotonic_ns();
-            f.header.source_stamp_ns = k * 2_000_000;
             let c = match k {
                 0..200 => 0.1 - 0.0005 * k as f64,
                 200..=206 => -0.003,
                 _ => 0.05,
             };
-            f.min_clearance_m = c;
-            f.min_self_clearance_m = 0.017;
-            f.min_pushable_clearance_m = 1.0;
-            f.nearest_body = 0;
-            f.stop_body = NO_BODY;
-            f.nearest_part = name_to_bytes("gripper");
-            f.safety_mode = 1;
-            f.robot_mode = 7;
-            f.n_bodies = 1;
-            f.bodies[0].kind = TruthBodyKind::Obstacle as u32;
-            f.bodies[0].name = name_to_bytes("ball0");
-            f.bodies[0].quat = [1.0, 0.0, 0.0, 0.0];
-            f.bodies[0].clearance_m = c;
-            if c < 0.0 {
-                f.contact = CONTACT_OBSTACLE;
-            }
+            let mut f = test_support::truth::frame(k, shm_types::clock::monotonic_ns(), "ball0", c);
             if k >= 203 {
                 f.safety_mode = 3;
                 f.protective_stops = 1;

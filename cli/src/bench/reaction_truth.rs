@@ -304,7 +304,7 @@ impl Detector {
 
     /// Where the robot along `seg`'s planned positions first comes within the distance plans keep from one of the
     /// tracked obstacles `poses` (`CollisionConfig::keep_out`) `+ extra`, each at its true pose (at CLOCK_MONOTONIC
-    /// `now_ns`) moving on at its true velocity: the demo monitor's test ([`crate::demo::monitor::plan_within`]), on
+    /// `now_ns`) moving on at its true velocity: the demo monitor's test ([`crate::demo::monitor::plan_intrusion`]), on
     /// the truth, from `now_ns` on.
     fn intrusion(
         &self,

@@ -298,15 +298,8 @@ impl Monitor {
             .copied()
     }
 
-    /// Whether the robot along `seg`'s planned positions comes within the distance plans keep from a tracked
-    /// obstacle (`CollisionConfig::keep_out`: `safety_distance` plus `padding`), the obstacle moving on at its
-    /// estimated velocity: the planned position at time t is checked against where the obstacle will be at t.
-    fn plan_hits_tracked(&self, seg: &VelocitySegment) -> bool {
-        self.plan_within(seg, 0.0)
-    }
-
     /// Whether the robot along `seg`'s planned positions comes within the keep-out of a tracked obstacle plus
-    /// `extra` (m), the obstacle moving on from its mocap pose at its estimated velocity ([`plan_within`]).
+    /// `extra` (m), the obstacle moving on from its mocap pose at its estimated velocity ([`plan_intrusion`]).
     fn plan_within(&self, seg: &VelocitySegment, extra: f64) -> bool {
         let obstacles: Vec<MovingObstacle> = self
             .tracked
@@ -325,7 +318,7 @@ impl Monitor {
                 }
             })
             .collect();
-        plan_within(&self.world, &self.scene, seg, &obstacles, 0, extra)
+        plan_intrusion(&self.world, &self.scene, seg, &obstacles, 0, extra).is_some()
     }
 
     /// Whether the command of `js` moves the robot away from the tracked obstacles, compared with the command of
@@ -404,7 +397,7 @@ impl Monitor {
             if self.replan_ms.len() == self.reaction_ms.len() {
                 self.replan_ms.push(ms);
             }
-            if self.moves_away(js) || !self.plan_hits_tracked(s) {
+            if self.moves_away(js) || !self.plan_within(s, 0.0) {
                 self.intruded_plan = None;
                 self.reaction_ms.push(ms);
                 self.reaction_at_ns.push((t_m, js.header.stamp_ns));
@@ -457,25 +450,13 @@ pub struct Intrusion {
     pub pose: Iso,
 }
 
-/// Whether the robot along `seg`'s planned positions (every second one, those not yet behind CLOCK_MONOTONIC
-/// `from_ns`) comes within the distance plans keep from one of `obstacles` (`CollisionConfig::keep_out`:
+/// The first planned position (in time) along `seg` (every second one, those not yet behind CLOCK_MONOTONIC
+/// `from_ns`) within the distance plans keep from one of `obstacles` (`CollisionConfig::keep_out`:
 /// `safety_distance` plus `padding`) plus `extra` (m), each moving on from its pose at its velocity: the planned
-/// position at time t is checked against where the obstacle will be at t (no earlier than where it was seen).
+/// position at time t is checked against where the obstacle will be at t (no earlier than where it was seen). The
+/// first of `obstacles` in their order at that position; `None` when the plan keeps out of every one.
 /// The one test of a plan against moving obstacles: the demo monitor's on the mocap estimate, `urcem bench
 /// reaction`'s on the truth.
-pub fn plan_within(
-    world: &WorldModel,
-    scene: &Scene,
-    seg: &VelocitySegment,
-    obstacles: &[MovingObstacle],
-    from_ns: u64,
-    extra: f64,
-) -> bool {
-    plan_intrusion(world, scene, seg, obstacles, from_ns, extra).is_some()
-}
-
-/// [`plan_within`]'s test, with where it fails: the first planned position (in time) within the keep-out plus
-/// `extra` of one of `obstacles` (the first of them in `obstacles`' order at that position), or `None`.
 pub fn plan_intrusion(
     world: &WorldModel,
     scene: &Scene,

@@ -378,39 +378,12 @@ pub fn verdict(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shm_types::{Frame, TruthBody, TruthBodyKind, name_to_bytes};
 
     const T0: u64 = 1_000_000_000;
 
     /// A frame of step `k` (2 ms apart) with one obstacle `intruder` at `clearance` from the gripper.
     fn frame(k: u64, clearance: f64) -> WorldTruth {
-        let mut f = WorldTruth::zeroed();
-        f.step = k;
-        f.header.stamp_ns = T0 + k * 2_000_000;
-        f.header.source_stamp_ns = k * 2_000_000;
-        f.min_clearance_m = clearance;
-        f.min_self_clearance_m = 0.017;
-        f.min_pushable_clearance_m = 1.0;
-        f.nearest_body = 0;
-        f.stop_body = NO_BODY;
-        f.nearest_part = name_to_bytes("gripper");
-        f.self_parts = [name_to_bytes("upper_arm"), name_to_bytes("wrist_3")];
-        f.safety_mode = 1;
-        f.robot_mode = 7;
-        f.n_bodies = 1;
-        f.bodies[0] = TruthBody {
-            kind: TruthBodyKind::Obstacle as u32,
-            index: 0,
-            name: name_to_bytes("intruder"),
-            pos: [0.0; 3],
-            quat: [1.0, 0.0, 0.0, 0.0],
-            vel: [0.0; 3],
-            clearance_m: clearance,
-        };
-        if clearance < 0.0 {
-            f.contact = CONTACT_OBSTACLE;
-        }
-        f
+        test_support::truth::frame(k, T0 + k * 2_000_000, "intruder", clearance)
     }
 
     #[test]
