@@ -730,6 +730,31 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             .with_context(|| format!("reading {}", args.urdf.display()))?;
         let urdf = urdf_rs::read_from_string(&text)
             .map_err(|e| anyhow::anyhow!("{}: URDF does not parse: {e}", args.urdf.display()))?;
+        // every link named in --link and --capsules must be one this URDF can fit
+        let with_meshes: Vec<&str> = urdf
+            .links
+            .iter()
+            .filter(|l| {
+                l.collision
+                    .iter()
+                    .any(|c| matches!(c.geometry, urdf_rs::Geometry::Mesh { .. }))
+            })
+            .map(|l| l.name.as_str())
+            .collect();
+        for (option, name) in args
+            .links
+            .iter()
+            .map(|l| ("--link", l))
+            .chain(counts.keys().map(|l| ("--capsules", l)))
+        {
+            if !with_meshes.contains(&name.as_str()) {
+                bail!(
+                    "{option} {name}: {} has no link of that name with a <mesh> collision element (those with one: {})",
+                    args.urdf.display(),
+                    with_meshes.join(", ")
+                );
+            }
+        }
         let dir = args.urdf.parent().unwrap_or(Path::new("."));
         let mut new_text = text.clone();
         let mut fits = Vec::new();
@@ -933,5 +958,38 @@ mod tests {
         // idempotent
         let again = replace_link_capsules(&out, "a", "a", &[c], "test").unwrap();
         assert_eq!(again, out);
+    }
+
+    #[test]
+    fn a_link_the_urdf_cannot_fit_is_named_in_the_error() {
+        let dir = std::env::temp_dir().join(format!("urcem-fit-links-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let urdf = dir.join("r.urdf");
+        // link `a` has a mesh (never read: the names are checked first), link `b` only a cylinder
+        std::fs::write(
+            &urdf,
+            "<robot name=\"r\">\n  <link name=\"a\">\n    <collision><geometry><mesh filename=\"x.stl\"/></geometry></collision>\n  </link>\n  <link name=\"b\">\n    <collision><geometry><cylinder radius=\"0.1\" length=\"0.2\"/></geometry></collision>\n  </link>\n</robot>\n",
+        )
+        .unwrap();
+        let args = |links: &[&str], per_link: &[&str]| Args {
+            urdf: urdf.clone(),
+            tool: None,
+            max_capsules: 3,
+            per_link: per_link.iter().map(|s| s.to_string()).collect(),
+            tolerance: 0.1,
+            inset: 0.0005,
+            links: links.iter().map(|s| s.to_string()).collect(),
+            dry_run: true,
+            json: false,
+        };
+        for (a, named) in [
+            (args(&["wrist_9"], &[]), "--link wrist_9"),
+            (args(&["b"], &[]), "--link b"),
+            (args(&[], &["nolink=2"]), "--capsules nolink"),
+        ] {
+            let e = format!("{:#}", run(a).unwrap_err());
+            assert!(e.contains(named) && e.contains("those with one: a"), "{e}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
