@@ -13,6 +13,8 @@ mod plan;
 mod record;
 mod replay;
 mod report;
+mod task;
+mod up;
 
 /// urcem: a sampling-based model-predictive controller for a UR5e.
 #[derive(Debug, Parser)]
@@ -42,6 +44,10 @@ enum Command {
     CheckConfig(check_config::Args),
     /// Fit the planner's collision capsules to the official meshes (URDF) or a tool's shapes, and write them.
     FitCollision(fit_collision::Args),
+    /// Start the stack as a service (with --sim, against urcem-sim) and keep it running, accepting tasks.
+    Up(up::Args),
+    /// Send the running controller a task (goto, sequence, follow, hold, cancel) or show the tasks' status.
+    Task(task::Args),
     /// Acknowledge urcem-servo's fault: resume once nothing blocks motion (unlocks a protective stop when allowed).
     Ack(operator::Args),
     /// Operator stop: urcem-servo stops the arm and holds it until `urcem ack`.
@@ -66,6 +72,8 @@ fn main() -> std::process::ExitCode {
         Command::Replay(a) => replay::run(a),
         Command::CheckConfig(a) => check_config::run(a),
         Command::FitCollision(a) => fit_collision::run(a),
+        Command::Up(a) => up::run(a),
+        Command::Task(a) => task::run(a),
         Command::Ack(a) => operator::run_ack(a),
         Command::Stop(a) => operator::run_stop(a),
     };

@@ -2,7 +2,8 @@
 //! for a 3D view, and optionally a live Foxglove WebSocket server.
 //!
 //! Channels:
-//! - `/urcem/joint_state`, `/urcem/mocap`, `/urcem/segment`, `/urcem/task`, `/urcem/status/{servo,planner,mocap}`,
+//! - `/urcem/joint_state`, `/urcem/mocap`, `/urcem/segment`, `/urcem/task`, `/urcem/status/{servo,planner,mocap,task}`
+//!   (the task status when it changes, and once a second),
 //!   and `/urcem/truth` (urcem-sim's `WorldTruth`, 500 Hz, when the simulator publishes it): the frames as they are (message encoding `urcem-frame-v1`, schema `urcem.<Frame>` in encoding
 //!   `urcem-layout-v1`, see [`crate::ops::codec`]). `urcem replay` and `urcem report` read these.
 //! - `/tf` (`foxglove.FrameTransforms`): `world → link` per URDF link, from the world model's FK of `JointState.q`.
@@ -30,7 +31,7 @@ use shm_types::clock::monotonic_ns;
 use shm_types::ipc::{Domain, Subscriber, SubscriberStats};
 use shm_types::{
     JointState, MocapFrame, MocapStatus, OperatorCommand, PlannerStatus, ServoStatus, TaskCommand,
-    VelocitySegment, WorldTruth, cost_term,
+    TaskStatus, VelocitySegment, WorldTruth, cost_term,
 };
 use sim_backend::world::{Robot, Scene};
 
@@ -224,6 +225,10 @@ struct Recorder {
     mocap: Topic<MocapFrame>,
     seg: Topic<VelocitySegment>,
     task: Topic<TaskCommand>,
+    task_status: Topic<TaskStatus>,
+    /// What the last recorded task status said (current id and state, newest ended id), and when: the planner
+    /// publishes it every tick, the recording keeps the changes and one a second.
+    last_task_status: Option<((u64, u32, u64, u32), u64)>,
     operator: Topic<OperatorCommand>,
     servo: Topic<ServoStatus>,
     planner: Topic<PlannerStatus>,
@@ -292,6 +297,30 @@ impl Recorder {
             n += 1;
             let lt = self.log_time(f.header.stamp_ns, now);
             Self::write_raw(&mut self.sink, self.task.chan, lt, &f)?;
+        }
+        while let Some(f) = self
+            .task_status
+            .sub
+            .next_frame()
+            .map_err(anyhow::Error::from)?
+        {
+            let key = (
+                f.current.id,
+                f.current.state,
+                f.recent().first().map_or(0, |o| o.id),
+                f.n_recent,
+            );
+            let stamp = f.header.stamp_ns;
+            if self
+                .last_task_status
+                .is_some_and(|(k, t)| k == key && stamp.saturating_sub(t) < 1_000_000_000)
+            {
+                continue;
+            }
+            self.last_task_status = Some((key, stamp));
+            n += 1;
+            let lt = self.log_time(stamp, now);
+            Self::write_raw(&mut self.sink, self.task_status.chan, lt, &f)?;
         }
         while let Some(f) = self
             .operator
@@ -418,6 +447,7 @@ impl Recorder {
             (codec::topic::<MocapFrame>(), self.mocap.sub.stats()),
             (codec::topic::<VelocitySegment>(), self.seg.sub.stats()),
             (codec::topic::<TaskCommand>(), self.task.sub.stats()),
+            (codec::topic::<TaskStatus>(), self.task_status.sub.stats()),
             (codec::topic::<OperatorCommand>(), self.operator.sub.stats()),
             (codec::topic::<ServoStatus>(), self.servo.sub.stats()),
             (codec::topic::<PlannerStatus>(), self.planner.sub.stats()),
@@ -430,6 +460,7 @@ impl Recorder {
         let _ = self.mocap.sub.clear_wakeups();
         let _ = self.seg.sub.clear_wakeups();
         let _ = self.task.sub.clear_wakeups();
+        let _ = self.task_status.sub.clear_wakeups();
         let _ = self.operator.sub.clear_wakeups();
         let _ = self.servo.sub.clear_wakeups();
         let _ = self.planner.sub.clear_wakeups();
@@ -536,6 +567,7 @@ pub fn record(args: &Args) -> anyhow::Result<RecordStats> {
     let mocap = Topic::open(&node, &mut sink)?;
     let seg = Topic::open(&node, &mut sink)?;
     let task = Topic::open(&node, &mut sink)?;
+    let task_status = Topic::open(&node, &mut sink)?;
     let operator = Topic::open(&node, &mut sink)?;
     let servo = Topic::open(&node, &mut sink)?;
     let planner = Topic::open(&node, &mut sink)?;
@@ -637,6 +669,8 @@ pub fn record(args: &Args) -> anyhow::Result<RecordStats> {
         mocap,
         seg,
         task,
+        task_status,
+        last_task_status: None,
         operator,
         servo,
         planner,

@@ -145,12 +145,14 @@ impl CostModel {
                 ]
             }
             _ => {
-                let g = scene
-                    .task
-                    .goals
-                    .first()
-                    .ok_or_else(|| err("task without goals"))?;
-                m.set_goal(g.position.to_array(), g.orientation);
+                match scene.task.goals.first() {
+                    Some(g) => m.set_goal(g.position.to_array(), g.orientation),
+                    // No goals: hold the start pose until a task gives one.
+                    None => {
+                        let k = world.robot().fk(&scene.start_q);
+                        m.set_goal(k.tcp_position.to_array(), k.tcp_orientation);
+                    }
+                }
                 &[
                     (Term::Goal, w.pos),
                     (Term::Orientation, w.rot),

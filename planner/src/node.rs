@@ -28,13 +28,14 @@
 pub mod mocap;
 pub mod progress;
 pub mod task;
+pub mod tasks;
 
 use std::collections::VecDeque;
 
 use glam::{DQuat, DVec3};
 use shm_types::{
-    Frame, JointState, MocapFrame, PlannerStatus, ServoState, TaskCommand, TaskKind,
-    VelocitySegment, cost_term,
+    Frame, JointState, MocapFrame, PlannerStatus, ServoState, TaskCommand, TaskKind, TaskState,
+    TaskStatus, VelocitySegment, cost_term,
 };
 use sim_backend::world::{Goal, Scene};
 
@@ -43,11 +44,14 @@ use crate::prediction::Prediction;
 use crate::{Overrides, PlanState, Planner, PlannerError};
 use mocap::MocapLinks;
 use progress::TaskId;
-use task::{DEFAULT_POS_TOLERANCE, DEFAULT_ROT_TOLERANCE, Progress, Sequencer, Target};
+use task::{Progress, Sequencer, Target};
+use tasks::{Lifecycle, Plan as TaskPlan};
 
 /// Mocap frames held between ticks (the stream runs at up to a few hundred Hz; a tick comes every 8 ms): when no
 /// state comes, the newest are kept.
 pub const MOCAP_QUEUE: usize = 32;
+/// Task commands held between ticks: each one gets its answer in the task status, in order.
+pub const TASK_QUEUE: usize = 8;
 
 /// The node's settings (the per-tick part of the planner config, [`crate::config::PlannerConfig::node_config`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -152,7 +156,7 @@ pub struct PlannerNode {
     cfg: NodeConfig,
     /// Mocap frames received, not yet folded in (stamped after the last state).
     pending_mocap: VecDeque<MocapFrame>,
-    pending_task: Option<TaskCommand>,
+    pending_tasks: VecDeque<TaskCommand>,
     /// The newest mocap frame folded in, as [`VelocitySegment::mocap_seq`] names it.
     mocap_tag: u32,
     last: Option<LastPlan>,
@@ -168,6 +172,25 @@ pub struct PlannerNode {
     task: Option<TaskId>,
     /// Progress of a task command to restore once that command arrives again ([`PlannerNode::restore`]).
     resume: Option<(TaskId, Progress)>,
+    /// The task lifecycle (current task, ended ones) and its status frame.
+    life: Lifecycle,
+    task_status: TaskStatus,
+    /// The mocap body a follow task tracks.
+    follow: Option<Follow>,
+    /// The scene's own task (for a command of kind SceneDefault).
+    scene_seq: Sequencer,
+}
+
+/// A follow task's body and the goal in its frame.
+#[derive(Debug, Clone)]
+struct Follow {
+    name: String,
+    id: i32,
+    offset_p: DVec3,
+    offset_q: DQuat,
+    tolerances: (f64, f64),
+    /// Whether the body has been seen since the task began.
+    seen: bool,
 }
 
 // The node is plain data: it can move to another thread (a Python binding, a worker of a parameter sweep).
@@ -200,13 +223,17 @@ impl PlannerNode {
             .collect();
         let mut status = PlannerStatus::default();
         status.header.layout = PlannerStatus::LAYOUT;
+        let life = Lifecycle::new(seq.len());
+        let mut task_status = TaskStatus::default();
+        task_status.header.layout = TaskStatus::LAYOUT;
+        life.write(&mut task_status);
         Ok(Self {
             planner,
             seq,
             links,
             cfg: *cfg,
             pending_mocap: VecDeque::with_capacity(MOCAP_QUEUE),
-            pending_task: None,
+            pending_tasks: VecDeque::with_capacity(TASK_QUEUE),
             mocap_tag: 0,
             last: None,
             next_seq: 0,
@@ -216,6 +243,10 @@ impl PlannerNode {
             brake: None,
             task: None,
             resume: None,
+            life,
+            task_status,
+            follow: None,
+            scene_seq: Sequencer::from_scene(scene),
         })
     }
 
@@ -228,9 +259,13 @@ impl PlannerNode {
         self.pending_mocap.push_back(*m);
     }
 
-    /// Holds a task command for the next tick whose state is stamped at or after it (a newer one replaces it).
+    /// Queues a task command for the next tick whose state is stamped at or after it (each is judged in turn; with
+    /// more than [`TASK_QUEUE`] waiting the oldest is dropped).
     pub fn receive_task(&mut self, t: &TaskCommand) {
-        self.pending_task = Some(*t);
+        if self.pending_tasks.len() == TASK_QUEUE {
+            self.pending_tasks.pop_front();
+        }
+        self.pending_tasks.push_back(*t);
     }
 
     /// Counts states the runner skipped (late, or superseded by a newer one) in the status.
@@ -277,13 +312,40 @@ impl PlannerNode {
             }
             self.links.apply(&mut self.planner, m);
             self.mocap_tag = mocap_tag(m);
+            if let Some(f) = self.follow.as_mut()
+                && let Some(b) = m.bodies().iter().find(|b| {
+                    b.is_valid()
+                        && if f.name.is_empty() {
+                            b.id == f.id
+                        } else {
+                            b.name_str() == f.name
+                        }
+                })
+            {
+                let bq = DQuat::from_xyzw(b.quat[1], b.quat[2], b.quat[3], b.quat[0]).normalize();
+                let position = DVec3::from_array(b.pos) + bq * f.offset_p;
+                let orientation = (bq * f.offset_q).normalize();
+                f.seen = true;
+                self.seq.set_goals(vec![Goal {
+                    position,
+                    orientation,
+                    pos_tolerance: f.tolerances.0,
+                    rot_tolerance: f.tolerances.1,
+                }]);
+                apply_target(&mut self.planner, self.seq.target());
+            }
             self.pending_mocap.pop_front();
         }
         let health = self
             .links
             .expire(&mut self.planner, t_state, self.cfg.mocap_timeout_ns);
-        if let Some(t) = self.pending_task.take_if(|t| t.header.stamp_ns <= t_state) {
-            self.apply_task(&t);
+        let t_eff = t_state + self.cfg.lead_ns;
+        let state = state_at_effect(js, self.last.as_ref(), t_eff, self.cfg.lead_ns);
+        while let Some(t) = self
+            .pending_tasks
+            .pop_front_if(|t| t.header.stamp_ns <= t_state)
+        {
+            self.apply_task(&t, js, &state);
         }
         let servo = ServoState::from_u32(js.servo_state);
         if !matches!(servo, Some(ServoState::Following) | Some(ServoState::Ready)) {
@@ -316,10 +378,32 @@ impl PlannerNode {
         let (pos_err, rot_err) = self
             .seq
             .errors(kin.tcp_position, kin.tcp_orientation, object);
-
-        let t_eff = t_state + self.cfg.lead_ns;
-        let state = state_at_effect(js, self.last.as_ref(), t_eff, self.cfg.lead_ns);
+        // The errors a finished sequence ended with are those of its last goal when it was reached.
+        let ended_err = if self.seq.done() && goal < self.seq.index() {
+            (pe, re)
+        } else {
+            (pos_err, rot_err)
+        };
         let lost = health.lost > 0;
+        let ended = self.life.update(
+            t_state,
+            self.seq.index(),
+            self.seq.reached(),
+            ended_err,
+            self.seq.done(),
+            &js.qd,
+            lost,
+        );
+        if ended == Some(TaskState::Failed) {
+            let tol = (
+                self.life.current().pos_tolerance_m,
+                self.life.current().rot_tolerance_rad,
+            );
+            self.hold_here(&state, tol);
+        }
+        self.life.write(&mut self.task_status);
+        self.task_status.header.stamp_ns = t_state;
+        self.task_status.header.seq = self.status.ticks;
         if lost && !self.holding {
             // A body not seen yet holds the arm too, but only a stream that went away is a stop.
             if health.lost_seen > 0 {
@@ -466,36 +550,79 @@ impl PlannerNode {
         })
     }
 
-    fn apply_task(&mut self, t: &TaskCommand) {
-        let targets = &t.targets[..t.n_targets as usize];
-        match TaskKind::from_u32(t.kind) {
-            Some(TaskKind::Reach) if !targets.is_empty() => {
-                let goals = targets
-                    .iter()
-                    .map(|g| Goal {
-                        position: DVec3::new(g[0], g[1], g[2]),
-                        orientation: DQuat::from_xyzw(g[4], g[5], g[6], g[3]).normalize(),
-                        pos_tolerance: DEFAULT_POS_TOLERANCE,
-                        rot_tolerance: DEFAULT_ROT_TOLERANCE,
-                    })
-                    .collect();
-                self.seq.set_goals(goals);
-                tracing::info!(goals = targets.len(), "task: reach");
-            }
-            Some(TaskKind::Push) if !targets.is_empty() => {
-                self.seq
-                    .set_pads(targets.iter().map(|g| [g[0], g[1]]).collect());
-                tracing::info!(pads = targets.len(), "task: push");
-            }
-            other => {
-                tracing::warn!(
-                    kind = t.kind,
-                    ?other,
-                    "task command not supported by this planner build; ignored"
-                );
+    /// Judges a task command ([`tasks::judge`]) and, accepted, makes it the current task: new goals (or pads, a
+    /// hold where the arm comes to rest, a mocap body to follow, the scene's own task). A rejected command changes
+    /// nothing but the status.
+    fn apply_task(&mut self, t: &TaskCommand, js: &JointState, state: &PlanState) {
+        let limits = *self.planner.limits();
+        let has_pushable = self.planner.world().n_pushables() > 0;
+        let plan = match tasks::judge(
+            t,
+            self.planner.world(),
+            &limits.q_min,
+            &limits.q_max,
+            &js.q,
+            has_pushable,
+        ) {
+            Ok(p) => p,
+            Err(r) => {
+                tracing::warn!(id = t.id, reason = r.reason.name(), detail = %r.detail, "task rejected");
+                self.life.reject(t, &r, js.header.stamp_ns);
                 return;
             }
-        }
+        };
+        let tol = tasks::tolerances(t).unwrap_or((
+            shm_types::TASK_DEFAULT_POS_TOLERANCE,
+            shm_types::TASK_DEFAULT_ROT_TOLERANCE,
+        ));
+        self.follow = None;
+        let n_goals = match plan {
+            TaskPlan::Goals(goals) => {
+                let n = goals.len();
+                self.seq.set_goals(goals);
+                n
+            }
+            TaskPlan::Pads(pads) => {
+                let n = pads.len();
+                self.seq.set_pads(pads);
+                n
+            }
+            TaskPlan::Hold => {
+                self.hold_here(state, tol);
+                1
+            }
+            TaskPlan::Follow {
+                name,
+                id,
+                offset_p,
+                offset_q,
+            } => {
+                // Until the body is seen, hold where the arm comes to rest.
+                self.hold_here(state, tol);
+                self.follow = Some(Follow {
+                    name,
+                    id,
+                    offset_p,
+                    offset_q,
+                    tolerances: tol,
+                    seen: false,
+                });
+                1
+            }
+            TaskPlan::Scene => {
+                self.seq = self.scene_seq.clone();
+                self.seq.len()
+            }
+        };
+        tracing::info!(
+            id = t.id,
+            kind = TaskKind::from_u32(t.kind).map_or("?", TaskKind::name),
+            targets = n_goals,
+            pos_tol_m = tol.0,
+            rot_tol_rad = tol.1,
+            "task accepted"
+        );
+        self.life.accept(t, n_goals, tol, js.header.stamp_ns);
         let id = TaskId::of(t);
         self.task = Some(id);
         if let Some((_, p)) = self.resume.take_if(|(rid, _)| *rid == id) {
@@ -508,6 +635,28 @@ impl PlannerNode {
         }
         self.planner.reset();
         apply_target(&mut self.planner, self.seq.target());
+    }
+
+    /// Makes the goal the TCP pose where the arm comes to rest when it brakes from `state` now (its current pose
+    /// when it is at rest), so a hold never sends the arm back to where it was when the hold began.
+    fn hold_here(&mut self, state: &PlanState, tol: (f64, f64)) {
+        let q_rest = match self.braking(state) {
+            Ok(b) => std::array::from_fn(|j| b.coefficients[j][NC - 1]),
+            Err(_) => state.q,
+        };
+        let k = self.planner.world().robot().fk(&q_rest);
+        self.seq.set_goals(vec![Goal {
+            position: k.tcp_position,
+            orientation: k.tcp_orientation,
+            pos_tolerance: tol.0,
+            rot_tolerance: tol.1,
+        }]);
+        apply_target(&mut self.planner, self.seq.target());
+    }
+
+    /// The task lifecycle as published on `urcem/status/task` (updated every tick).
+    pub fn task_status(&self) -> &TaskStatus {
+        &self.task_status
     }
 
     /// Where the goal sequence stands, and the task command it comes from (for a progress file).

@@ -463,3 +463,230 @@ fn a_state_outside_the_limits_gives_no_segment() {
         Err(NoSegment::Planner(PlannerError::Start(_)))
     ));
 }
+
+// ----------------------------------------------------------------------------------------------------------------
+// The task lifecycle (TaskStatus)
+
+/// A reach command with id `id` to `targets` (x, y, z, w, x, y, z), stamped before `T0`.
+fn reach(id: u64, targets: &[[f64; 7]]) -> TaskCommand {
+    let mut t = TaskCommand {
+        kind: TaskKind::Reach as u32,
+        n_targets: targets.len() as u32,
+        id,
+        ..Default::default()
+    };
+    t.targets[..targets.len()].copy_from_slice(targets);
+    t.header.stamp_ns = T0 - MS;
+    t
+}
+
+/// The TCP pose of `q` as a target row, moved by `d` (m).
+fn pose_of(s: &Scene, q: &[f64; DOF], d: [f64; 3]) -> [f64; 7] {
+    let k = s.robot.fk(q);
+    let (p, o) = (k.tcp_position, k.tcp_orientation);
+    [p.x + d[0], p.y + d[1], p.z + d[2], o.w, o.x, o.y, o.z]
+}
+
+fn outcome(n: &PlannerNode, id: u64) -> shm_types::TaskOutcome {
+    *n.task_status()
+        .find(id)
+        .unwrap_or_else(|| panic!("task {id} not in the status: {:?}", n.task_status().current))
+}
+
+#[test]
+fn the_scene_task_is_the_current_task_until_a_command_arrives() {
+    let s = scene("collision_avoidance");
+    let mut n = node(&s);
+    n.tick(&ready(0, T0, start_q(&s)), &[], None).unwrap();
+    let c = n.task_status().current;
+    assert_eq!(
+        (c.id, c.kind(), c.state()),
+        (0, TaskKind::SceneDefault, TaskState::Active)
+    );
+    assert_eq!(c.n_goals, 5);
+    assert_eq!(n.task_status().n_recent, 0);
+}
+
+#[test]
+fn a_target_out_of_reach_inside_an_obstacle_or_not_finite_is_rejected_and_the_current_task_goes_on()
+{
+    let s = scene("collision_avoidance");
+    let q0 = start_q(&s);
+    let o = pose_of(&s, &q0, [0.0; 3]);
+    let cases: [(u64, [f64; 7], shm_types::TaskReason, &str); 4] = [
+        (
+            11,
+            [5.0, 0.0, 0.3, o[3], o[4], o[5], o[6]],
+            shm_types::TaskReason::OutOfReach,
+            "inverse kinematics",
+        ),
+        (
+            12,
+            // the centre of sphere_large
+            [-0.15, -0.486, 0.309, o[3], o[4], o[5], o[6]],
+            shm_types::TaskReason::InsideObstacle,
+            "sphere_large",
+        ),
+        (
+            13,
+            [f64::NAN, -0.5, 0.3, 1.0, 0.0, 0.0, 0.0],
+            shm_types::TaskReason::NotFinite,
+            "NaN",
+        ),
+        (
+            14,
+            [0.1, -0.5, 0.3, 0.0, 0.0, 0.0, 0.0],
+            shm_types::TaskReason::BadQuaternion,
+            "unit quaternion",
+        ),
+    ];
+    let mut n = node(&s);
+    let mut seq = 0;
+    for (id, target, reason, words) in cases {
+        let t = reach(id, &[target]);
+        n.tick(&ready(seq, T0 + seq * 8 * MS, q0), &[], Some(&t))
+            .unwrap();
+        seq += 1;
+        let o = outcome(&n, id);
+        assert_eq!(
+            (o.state(), o.reason()),
+            (TaskState::Rejected, reason),
+            "task {id}: {}",
+            o.detail_str()
+        );
+        assert!(
+            o.detail_str().contains(words),
+            "task {id}: {}",
+            o.detail_str()
+        );
+        assert_eq!(n.sequencer().len(), 5, "task {id}: the scene's goals stay");
+        assert_eq!(n.task_status().current.kind(), TaskKind::SceneDefault);
+    }
+    // A tolerance out of range, a speed out of range.
+    let mut t = reach(15, &[pose_of(&s, &q0, [0.05, 0.0, 0.0])]);
+    t.pos_tolerance_m = 2.0;
+    n.tick(&ready(seq, T0 + seq * 8 * MS, q0), &[], Some(&t))
+        .unwrap();
+    seq += 1;
+    assert_eq!(
+        outcome(&n, 15).reason(),
+        shm_types::TaskReason::ToleranceOutOfRange
+    );
+    let mut t = reach(16, &[pose_of(&s, &q0, [0.05, 0.0, 0.0])]);
+    t.speed = 1.5;
+    n.tick(&ready(seq, T0 + seq * 8 * MS, q0), &[], Some(&t))
+        .unwrap();
+    assert_eq!(
+        outcome(&n, 16).reason(),
+        shm_types::TaskReason::SpeedOutOfRange
+    );
+    assert_eq!(n.task_status().n_recent, 6);
+}
+
+#[test]
+fn a_new_task_preempts_the_current_one_and_a_cancel_cancels_it() {
+    let s = scene("collision_avoidance");
+    let q0 = start_q(&s);
+    let mut n = node(&s);
+    let a = reach(21, &[pose_of(&s, &q0, [0.1, 0.0, 0.0])]);
+    n.tick(&ready(0, T0, q0), &[], Some(&a)).unwrap();
+    assert_eq!(outcome(&n, 21).state(), TaskState::Active);
+    let scene_task = n.task_status().recent()[0];
+    assert_eq!(
+        (scene_task.id, scene_task.state()),
+        (0, TaskState::Preempted)
+    );
+    let mut b = reach(22, &[pose_of(&s, &q0, [0.0, 0.1, 0.0])]);
+    b.header.stamp_ns = T0;
+    n.tick(&following(&n, 1, T0 + 8 * MS), &[], Some(&b))
+        .unwrap();
+    assert_eq!(outcome(&n, 21).state(), TaskState::Preempted);
+    assert_eq!(n.task_status().current.id, 22);
+    let mut c = TaskCommand {
+        kind: TaskKind::Cancel as u32,
+        id: 23,
+        ..Default::default()
+    };
+    c.header.stamp_ns = T0 + 8 * MS;
+    n.tick(&following(&n, 2, T0 + 16 * MS), &[], Some(&c))
+        .unwrap();
+    assert_eq!(outcome(&n, 22).state(), TaskState::Cancelled);
+    let cur = n.task_status().current;
+    assert_eq!(
+        (cur.id, cur.kind(), cur.state()),
+        (23, TaskKind::Cancel, TaskState::Active)
+    );
+}
+
+#[test]
+fn a_task_at_the_arms_pose_is_reached_with_its_errors_and_one_out_of_time_fails() {
+    let s = scene("collision_avoidance");
+    let q0 = start_q(&s);
+    let mut n = node(&s);
+    let t = reach(31, &[pose_of(&s, &q0, [0.0; 3])]);
+    n.tick(&ready(0, T0, q0), &[], Some(&t)).unwrap();
+    n.tick(&ready(1, T0 + 8 * MS, q0), &[], None).unwrap();
+    let o = outcome(&n, 31);
+    assert_eq!(o.state(), TaskState::Reached, "{}", o.detail_str());
+    assert!(o.pos_err_m < 1e-6 && o.rot_err_rad < 1e-3, "{o:?}");
+    assert_eq!(
+        (o.pos_tolerance_m, o.rot_tolerance_rad),
+        (0.001, 0.02),
+        "the task defaults"
+    );
+
+    // 20 cm away with a 50 ms timeout, the state held at rest: it fails by timeout and the node holds.
+    let mut t = reach(32, &[pose_of(&s, &q0, [0.2, 0.0, 0.0])]);
+    t.timeout_s = 0.05;
+    t.header.stamp_ns = T0 + 8 * MS;
+    for k in 2..12 {
+        n.tick(&ready(k, T0 + k * 8 * MS, q0), &[], (k == 2).then_some(&t))
+            .unwrap();
+    }
+    let o = outcome(&n, 32);
+    assert_eq!(
+        (o.state(), o.reason()),
+        (TaskState::Failed, shm_types::TaskReason::Timeout)
+    );
+    assert!(
+        n.status().pos_err_m < 1e-6,
+        "holds where the arm is: {}",
+        n.status().pos_err_m
+    );
+}
+
+#[test]
+fn joint_targets_outside_the_limits_are_rejected_and_inside_become_their_pose() {
+    let s = scene("collision_avoidance");
+    let q0 = start_q(&s);
+    let mut n = node(&s);
+    let mut t = TaskCommand {
+        kind: TaskKind::Joints as u32,
+        n_targets: 1,
+        id: 41,
+        ..Default::default()
+    };
+    t.header.stamp_ns = T0 - MS;
+    t.targets[0] = [9.0, -1.8, 1.75, -1.25, -1.6, 0.0, 0.0];
+    n.tick(&ready(0, T0, q0), &[], Some(&t)).unwrap();
+    let o = outcome(&n, 41);
+    assert_eq!(
+        o.reason(),
+        shm_types::TaskReason::OutsideJointLimits,
+        "{}",
+        o.detail_str()
+    );
+    assert!(o.detail_str().contains("joint 0"), "{}", o.detail_str());
+    t.id = 42;
+    t.targets[0] = [1.4, -1.8, 1.75, -1.25, -1.6, 0.0, 0.0];
+    n.tick(&ready(1, T0 + 8 * MS, q0), &[], Some(&t)).unwrap();
+    assert_eq!(outcome(&n, 42).state(), TaskState::Active);
+    let want = s
+        .robot
+        .fk(&[1.4, -1.8, 1.75, -1.25, -1.6, 0.0])
+        .tcp_position;
+    match n.sequencer().target() {
+        Some(task::Target::Pose(p, _)) => assert!((p - want).length() < 1e-9),
+        other => panic!("{other:?}"),
+    }
+}

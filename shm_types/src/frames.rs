@@ -494,30 +494,56 @@ pub enum TaskKind {
     Reach = 1,
     /// Push the scene's pushable object to the target positions (pads) in turn.
     Push = 2,
-    /// Follow the mocap body with `body_id` as a goal.
+    /// Follow a mocap body (`body_name`, else `body_id`) as a moving goal, at `offset` in the body's frame.
     FollowBody = 3,
-    /// Hold the current position (plan to rest).
+    /// Hold the current position (plan to rest where the TCP is).
     Hold = 4,
+    /// Cancel the current task and hold where the TCP is.
+    Cancel = 5,
+    /// Reach joint positions: `targets[i][..6]`, rad (the goal is their TCP pose).
+    Joints = 6,
 }
 
 impl TaskKind {
+    /// Every kind, in wire order.
+    pub const ALL: [TaskKind; 7] = [
+        Self::SceneDefault,
+        Self::Reach,
+        Self::Push,
+        Self::FollowBody,
+        Self::Hold,
+        Self::Cancel,
+        Self::Joints,
+    ];
+
     /// Decodes the wire value.
     pub fn from_u32(v: u32) -> Option<Self> {
-        Some(match v {
-            0 => Self::SceneDefault,
-            1 => Self::Reach,
-            2 => Self::Push,
-            3 => Self::FollowBody,
-            4 => Self::Hold,
-            _ => return None,
-        })
+        Self::ALL.get(v as usize).copied()
+    }
+
+    /// Short name for logs, the CLI and recordings.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::SceneDefault => "scene",
+            Self::Reach => "goto",
+            Self::Push => "push",
+            Self::FollowBody => "follow",
+            Self::Hold => "hold",
+            Self::Cancel => "cancel",
+            Self::Joints => "joints",
+        }
     }
 }
 
 /// [`TaskCommand::flags`] bit: `weights` overrides the scene's cost weights.
 pub const TASK_WEIGHTS_OVERRIDE: u32 = 1;
 
-/// A task for the planner, published by the CLI or an operator tool on `urcem/task`.
+/// A task for the planner, published by `urcem task` (or any program) on `urcem/task`. The planner answers in
+/// [`TaskStatus`]: the task is accepted (active) or rejected with the reason, then ends reached, failed,
+/// preempted by a newer task, or cancelled. A rejected task never moves the arm and leaves the current one running.
+///
+/// Tolerances, speed and timeout of 0 mean the defaults: [`TASK_DEFAULT_POS_TOLERANCE`],
+/// [`TASK_DEFAULT_ROT_TOLERANCE`], full speed, no timeout.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("urcem::TaskCommand")]
@@ -528,25 +554,68 @@ pub struct TaskCommand {
     pub kind: u32,
     /// Number of targets in use (≤ [`MAX_TARGETS`]).
     pub n_targets: u32,
-    /// Targets: position (m, base frame) then orientation (w, x, y, z). For push, only x, y matter.
+    /// Targets: position (m, base frame) then orientation (w, x, y, z). For push, only x, y matter; for
+    /// [`TaskKind::Joints`], the six joint positions (rad) then 0.
     pub targets: [[f64; 7]; MAX_TARGETS],
     /// Cost weights (w_pos, w_rot, w_col), used when `flags` has [`TASK_WEIGHTS_OVERRIDE`].
     pub weights: [f64; 3],
-    /// Mocap body id for [`TaskKind::FollowBody`].
+    /// Mocap body id for [`TaskKind::FollowBody`] when `body_name` is empty.
     pub body_id: i32,
     /// Flags ([`TASK_WEIGHTS_OVERRIDE`]).
     pub flags: u32,
+    /// The task's id, chosen by the sender (non-zero, unique per sender; [`task_id`] makes one). 0: an
+    /// anonymous command (a scene tool), answered under id 0.
+    pub id: u64,
+    /// Position tolerance of every target, m (0: [`TASK_DEFAULT_POS_TOLERANCE`]).
+    pub pos_tolerance_m: f64,
+    /// Orientation tolerance of every target, rad (0: [`TASK_DEFAULT_ROT_TOLERANCE`]).
+    pub rot_tolerance_rad: f64,
+    /// Fraction of the planner's joint speed limits, (0, 1] (0: 1).
+    pub speed: f64,
+    /// The task fails when not reached within this long after it was accepted, s (0: no timeout).
+    pub timeout_s: f64,
+    /// [`TaskKind::FollowBody`]: the goal in the body's frame, position (m) then orientation (w, x, y, z); all
+    /// zero means the body's own pose.
+    pub offset: [f64; 7],
+    /// [`TaskKind::FollowBody`]: the mocap body's name (NUL-padded; empty: use `body_id`).
+    pub body_name: [u8; NAME_LEN],
 }
-frame!(TaskCommand, "urcem/task", version 1, size 520, align 8,
-       fields [header, kind, n_targets, targets, weights, body_id, flags]);
+frame!(TaskCommand, "urcem/task", version 2, size 648, align 8,
+       fields [header, kind, n_targets, targets, weights, body_id, flags, id, pos_tolerance_m, rot_tolerance_rad,
+               speed, timeout_s, offset, body_name]);
+
+/// Position tolerance of a task target when its command gives none, m.
+pub const TASK_DEFAULT_POS_TOLERANCE: f64 = 0.001;
+/// Orientation tolerance of a task target when its command gives none, rad.
+pub const TASK_DEFAULT_ROT_TOLERANCE: f64 = 0.02;
+
+/// A task id from the sender's process id and the clock: non-zero, and different for every call in practice.
+pub fn task_id() -> u64 {
+    let pid = std::process::id() as u64;
+    let t = crate::clock::monotonic_ns();
+    (pid << 40 ^ t ^ (t >> 24)).max(1)
+}
 
 impl TaskCommand {
+    /// The body name of a follow task (up to the first NUL).
+    pub fn body_name_str(&self) -> &str {
+        name_from_bytes(&self.body_name)
+    }
+
+    /// The targets in use.
+    pub fn targets(&self) -> &[[f64; 7]] {
+        &self.targets[..(self.n_targets as usize).min(MAX_TARGETS)]
+    }
+
+    /// Structure only (kind, count, weights): the values of a task (finite targets, unit quaternions, tolerances,
+    /// reachability) are the planner's to judge, so that it can reject them with the reason in [`TaskStatus`]
+    /// instead of the frame vanishing in the subscriber.
     fn check(&self) -> Result<(), FrameError> {
         if TaskKind::from_u32(self.kind).is_none() {
             return Err(FrameError::OutOfRange {
                 field: "kind",
                 value: self.kind as i64,
-                max: 4,
+                max: TaskKind::ALL.len() as i64 - 1,
             });
         }
         let n = self.n_targets as usize;
@@ -557,22 +626,305 @@ impl TaskCommand {
                 max: MAX_TARGETS as i64,
             });
         }
-        for t in &self.targets[..n] {
-            check_finite("targets", t)?;
-            let n2: f64 = t[3..].iter().map(|v| v * v).sum();
-            if (n2 - 1.0).abs() > 1e-3 {
-                return Err(FrameError::Invalid {
-                    field: "targets",
-                    reason: "orientation is not a unit quaternion",
-                });
-            }
-        }
         check_finite("weights", &self.weights)?;
         if self.weights.iter().any(|&w| w < 0.0) {
             return Err(FrameError::Invalid {
                 field: "weights",
                 reason: "negative weight",
             });
+        }
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------------------
+// TaskStatus
+
+/// Where a task stands ([`TaskStatus::state`], [`TaskOutcome::state`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum TaskState {
+    /// No task yet (the planner has not ticked).
+    None = 0,
+    /// Accepted and being carried out (a hold or follow task stays active until another task replaces it).
+    Active = 1,
+    /// Every target reached within its tolerances (the planner holds the last one).
+    Reached = 2,
+    /// Refused when it arrived ([`TaskReason`] says why); it never moved the arm.
+    Rejected = 3,
+    /// Given up ([`TaskReason`]: timeout, no progress); the planner holds where the arm is.
+    Failed = 4,
+    /// Replaced by a newer task before it ended; the motion went on continuously into the new one.
+    Preempted = 5,
+    /// Ended by a cancel command; the planner holds where the arm is.
+    Cancelled = 6,
+}
+
+impl TaskState {
+    /// Every state, in wire order.
+    pub const ALL: [TaskState; 7] = [
+        Self::None,
+        Self::Active,
+        Self::Reached,
+        Self::Rejected,
+        Self::Failed,
+        Self::Preempted,
+        Self::Cancelled,
+    ];
+
+    /// Decodes the wire value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Self::ALL.get(v as usize).copied()
+    }
+
+    /// Whether the task has ended (every state but None and Active).
+    pub fn is_final(self) -> bool {
+        !matches!(self, Self::None | Self::Active)
+    }
+
+    /// Lower-case name for the CLI and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Active => "active",
+            Self::Reached => "reached",
+            Self::Rejected => "rejected",
+            Self::Failed => "failed",
+            Self::Preempted => "preempted",
+            Self::Cancelled => "cancelled",
+        }
+    }
+}
+
+/// Why a task was rejected or failed ([`TaskStatus::reason`], [`TaskOutcome::reason`]); the outcome's `detail`
+/// names the target and the numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum TaskReason {
+    /// Nothing to report.
+    None = 0,
+    /// A target value is NaN or infinite.
+    NotFinite = 1,
+    /// A target orientation is not a unit quaternion (zero length included).
+    BadQuaternion = 2,
+    /// A tolerance is out of its range.
+    ToleranceOutOfRange = 3,
+    /// The speed fraction is out of (0, 1].
+    SpeedOutOfRange = 4,
+    /// The timeout is out of its range.
+    TimeoutOutOfRange = 5,
+    /// A task that needs targets has none.
+    NoTargets = 6,
+    /// No inverse kinematics solution of a target pose within the joint limits.
+    OutOfReach = 7,
+    /// Joint targets outside the joint limits.
+    OutsideJointLimits = 8,
+    /// Every configuration that reaches the target is within an obstacle's safety distance.
+    InsideObstacle = 9,
+    /// The mocap body to follow is not in the mocap stream.
+    UnknownBody = 10,
+    /// This planner cannot do the kind of task (e.g. push without a pushable in the scene).
+    Unsupported = 11,
+    /// Not reached within the task's timeout.
+    Timeout = 12,
+    /// The arm came to rest without getting closer for a while (blocked by an obstacle, or a pose the plans cannot
+    /// reach safely).
+    NoProgress = 13,
+}
+
+impl TaskReason {
+    /// Every reason, in wire order.
+    pub const ALL: [TaskReason; 14] = [
+        Self::None,
+        Self::NotFinite,
+        Self::BadQuaternion,
+        Self::ToleranceOutOfRange,
+        Self::SpeedOutOfRange,
+        Self::TimeoutOutOfRange,
+        Self::NoTargets,
+        Self::OutOfReach,
+        Self::OutsideJointLimits,
+        Self::InsideObstacle,
+        Self::UnknownBody,
+        Self::Unsupported,
+        Self::Timeout,
+        Self::NoProgress,
+    ];
+
+    /// Decodes the wire value.
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Self::ALL.get(v as usize).copied()
+    }
+
+    /// Snake-case name for the CLI and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::NotFinite => "not_finite",
+            Self::BadQuaternion => "bad_quaternion",
+            Self::ToleranceOutOfRange => "tolerance_out_of_range",
+            Self::SpeedOutOfRange => "speed_out_of_range",
+            Self::TimeoutOutOfRange => "timeout_out_of_range",
+            Self::NoTargets => "no_targets",
+            Self::OutOfReach => "out_of_reach",
+            Self::OutsideJointLimits => "outside_joint_limits",
+            Self::InsideObstacle => "inside_obstacle",
+            Self::UnknownBody => "unknown_body",
+            Self::Unsupported => "unsupported",
+            Self::Timeout => "timeout",
+            Self::NoProgress => "no_progress",
+        }
+    }
+}
+
+/// Length of a task outcome's detail text, bytes (UTF-8, NUL-padded).
+pub const TASK_DETAIL_LEN: usize = 128;
+/// Ended tasks a [`TaskStatus`] keeps, newest first.
+pub const TASK_RECENT: usize = 8;
+
+/// How a task ended (or, for the current task, where it stands).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("urcem::TaskOutcome")]
+pub struct TaskOutcome {
+    /// [`TaskCommand::id`].
+    pub id: u64,
+    /// [`TaskKind`] as u32.
+    pub kind: u32,
+    /// [`TaskState`] as u32.
+    pub state: u32,
+    /// [`TaskReason`] as u32.
+    pub reason: u32,
+    /// The target it ended at (or was rejected for).
+    pub goal_index: u32,
+    /// Targets in the task.
+    pub n_goals: u32,
+    /// Targets reached.
+    pub goals_reached: u32,
+    /// TCP position error to the current (final) target, m, measured from the arm's joint state.
+    pub pos_err_m: f64,
+    /// TCP orientation error to it, rad.
+    pub rot_err_rad: f64,
+    /// The task's position tolerance, m.
+    pub pos_tolerance_m: f64,
+    /// The task's orientation tolerance, rad.
+    pub rot_tolerance_rad: f64,
+    /// When the planner accepted (or rejected) it, on the joint states' clock, ns.
+    pub started_ns: u64,
+    /// When it ended, ns (0 while active).
+    pub ended_ns: u64,
+    /// What happened, for people (e.g. "target 2: no inverse kinematics solution within the joint limits").
+    pub detail: [u8; TASK_DETAIL_LEN],
+}
+
+impl TaskOutcome {
+    /// The detail text.
+    pub fn detail_str(&self) -> &str {
+        let end = self
+            .detail
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(TASK_DETAIL_LEN);
+        core::str::from_utf8(&self.detail[..end]).unwrap_or("")
+    }
+
+    /// Sets the detail text, truncated at a character boundary.
+    pub fn set_detail(&mut self, text: &str) {
+        self.detail = [0; TASK_DETAIL_LEN];
+        let mut end = text.len().min(TASK_DETAIL_LEN);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.detail[..end].copy_from_slice(&text.as_bytes()[..end]);
+    }
+
+    /// The state (None for a value out of range; frames are validated on receive).
+    pub fn state(&self) -> TaskState {
+        TaskState::from_u32(self.state).unwrap_or(TaskState::None)
+    }
+
+    /// The reason.
+    pub fn reason(&self) -> TaskReason {
+        TaskReason::from_u32(self.reason).unwrap_or(TaskReason::None)
+    }
+
+    /// The kind.
+    pub fn kind(&self) -> TaskKind {
+        TaskKind::from_u32(self.kind).unwrap_or(TaskKind::SceneDefault)
+    }
+
+    fn check(&self, field: &'static str) -> Result<(), FrameError> {
+        for (v, max) in [
+            (self.kind, TaskKind::ALL.len()),
+            (self.state, TaskState::ALL.len()),
+            (self.reason, TaskReason::ALL.len()),
+        ] {
+            if v as usize >= max {
+                return Err(FrameError::OutOfRange {
+                    field,
+                    value: v as i64,
+                    max: max as i64 - 1,
+                });
+            }
+        }
+        check_finite(
+            field,
+            &[
+                self.pos_err_m,
+                self.rot_err_rad,
+                self.pos_tolerance_m,
+                self.rot_tolerance_rad,
+            ],
+        )
+    }
+}
+
+/// The planner's task lifecycle, published every planner tick on `urcem/status/task`: the current task and the
+/// tasks that ended most recently (newest first), so a client waiting for its task finds the outcome even when a
+/// newer task has already replaced it.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("urcem::TaskStatus")]
+pub struct TaskStatus {
+    /// Common header; `stamp_ns` is the joint state's stamp the tick planned from.
+    pub header: Header,
+    /// The current task (state Active, Reached, Failed or Cancelled: what the planner does now).
+    pub current: TaskOutcome,
+    /// Number of valid entries in `recent`.
+    pub n_recent: u32,
+    /// Reserved, zero.
+    pub reserved: u32,
+    /// Ended or rejected tasks, newest first.
+    pub recent: [TaskOutcome; TASK_RECENT],
+}
+frame!(TaskStatus, "urcem/status/task", version 1, size 1912, align 8,
+       fields [header, current, n_recent, reserved, recent]);
+
+impl TaskStatus {
+    /// The ended tasks in use, newest first.
+    pub fn recent(&self) -> &[TaskOutcome] {
+        &self.recent[..(self.n_recent as usize).min(TASK_RECENT)]
+    }
+
+    /// What is known of task `id`: the current task or an ended one.
+    pub fn find(&self, id: u64) -> Option<&TaskOutcome> {
+        core::iter::once(&self.current)
+            .filter(|c| c.state() != TaskState::None)
+            .chain(self.recent())
+            .find(|o| o.id == id)
+    }
+
+    fn check(&self) -> Result<(), FrameError> {
+        if self.n_recent as usize > TASK_RECENT {
+            return Err(FrameError::OutOfRange {
+                field: "n_recent",
+                value: self.n_recent as i64,
+                max: TASK_RECENT as i64,
+            });
+        }
+        self.current.check("current")?;
+        for r in self.recent() {
+            r.check("recent")?;
         }
         Ok(())
     }

@@ -55,8 +55,8 @@ pub struct Launch<'a> {
 pub struct Stack {
     procs: Vec<Proc>,
     out: PathBuf,
-    planner_bin: PathBuf,
-    planner_args: Vec<String>,
+    /// How each process was started (binary, arguments), to start it again ([`Stack::restart`]).
+    specs: Vec<(&'static str, PathBuf, Vec<String>)>,
     /// The servo's tick period (its config's), ns.
     pub servo_period_ns: u64,
 }
@@ -90,6 +90,9 @@ fn write_configs(l: &Launch<'_>) -> anyhow::Result<u64> {
     set(&mut servo, "robot", "host", l.addr.to_string().into());
     set(&mut servo, "ipc", "domain", l.domain.into());
     write_config(&out.join("servo.toml"), &servo)?;
+    // A servo started again after it died waits for `urcem ack` (`urcem up`'s supervisor), as on the robot PC.
+    set(&mut servo, "safety", "ack_at_start", true.into());
+    write_config(&out.join("servo-restart.toml"), &servo)?;
     let servo_period_ns = rt_loop::config::ServoConfig::load(&out.join("servo.toml"))?
         .tick_config()
         .period_ns;
@@ -135,8 +138,7 @@ impl Stack {
         let mut stack = Stack {
             procs: Vec::new(),
             out: out.to_path_buf(),
-            planner_bin: binary("urcem-planner")?,
-            planner_args,
+            specs: vec![("urcem-planner", binary("urcem-planner")?, planner_args)],
             servo_period_ns,
         };
         let sim_bin = binary("urcem-sim")?;
@@ -206,29 +208,48 @@ impl Stack {
         }
         if l.scenario.mocap {
             let mocap_args = vec![s("--config"), out.join("mocap.toml").display().to_string()];
-            stack.procs.push(spawn(
-                "urcem-mocap",
-                &binary("urcem-mocap")?,
-                &mocap_args,
-                out,
-            )?);
+            let bin = binary("urcem-mocap")?;
+            stack
+                .procs
+                .push(spawn("urcem-mocap", &bin, &mocap_args, out)?);
+            stack.specs.push(("urcem-mocap", bin, mocap_args));
         }
         let servo_args = vec![s("--config"), out.join("servo.toml").display().to_string()];
-        stack.procs.push(spawn(
-            "urcem-servo",
-            &binary("urcem-servo")?,
-            &servo_args,
-            out,
-        )?);
+        let servo_bin = binary("urcem-servo")?;
+        stack
+            .procs
+            .push(spawn("urcem-servo", &servo_bin, &servo_args, out)?);
+        let restart_args = vec![
+            s("--config"),
+            out.join("servo-restart.toml").display().to_string(),
+        ];
+        stack.specs.push(("urcem-servo", servo_bin, restart_args));
         if l.scenario.planner {
-            stack.procs.push(spawn(
-                "urcem-planner",
-                &stack.planner_bin,
-                &stack.planner_args,
-                out,
-            )?);
+            let (name, bin, args) = &stack.specs[0];
+            let p = spawn(name, bin, args, out)?;
+            stack.procs.push(p);
         }
         Ok(stack)
+    }
+
+    /// Starts process `name` (the planner, urcem-mocap or the servo, after it died or was killed) again as start
+    /// number `start` (its log: `<name>.<start>.log`); the servo's later starts wait for `urcem ack`.
+    pub fn restart(&mut self, name: &str, start: u32) -> anyhow::Result<()> {
+        let (n, bin, args) = self
+            .specs
+            .iter()
+            .find(|(n, _, _)| *n == name)
+            .cloned()
+            .with_context(|| format!("{name} cannot be restarted"))?;
+        self.procs.retain(|p| p.name != name);
+        let p = spawn_nth(n, &bin, &args, &self.out, start)?;
+        self.procs.push(p);
+        Ok(())
+    }
+
+    /// The processes that were started, by name.
+    pub fn names(&self) -> Vec<&'static str> {
+        self.procs.iter().map(|p| p.name).collect()
     }
 
     /// The process `name`, if it was started.
@@ -246,16 +267,7 @@ impl Stack {
     /// Starts urcem-planner again (after [`Stack::kill`]); the second start logs to urcem-planner.2.log, the first
     /// start's log stays.
     pub fn restart_planner(&mut self) -> anyhow::Result<()> {
-        self.procs.retain(|p| p.name != "urcem-planner");
-        let p = spawn_nth(
-            "urcem-planner",
-            &self.planner_bin,
-            &self.planner_args,
-            &self.out,
-            2,
-        )?;
-        self.procs.push(p);
-        Ok(())
+        self.restart("urcem-planner", 2)
     }
 
     /// Why the stack is broken: a process (other than those in `killed`, stopped on purpose) has exited; the last

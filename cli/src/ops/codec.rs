@@ -9,7 +9,7 @@
 
 use shm_types::{
     Frame, Header, JointState, MocapBody, MocapFrame, MocapStatus, OperatorCommand, PlannerStatus,
-    ServoStatus, TaskCommand, TruthBody, VelocitySegment, WorldTruth,
+    ServoStatus, TaskCommand, TaskOutcome, TaskStatus, TruthBody, VelocitySegment, WorldTruth,
 };
 
 /// MCAP message encoding of raw urcem frames.
@@ -47,6 +47,12 @@ const TRUTH_BODY_FIELDS: &[FieldDesc] = fields!(TruthBody, [
     kind: "u32", index: "u32", name: "u8[32]", pos: "f64[3]", quat: "f64[4]", vel: "f64[3]", clearance_m: "f64",
 ]);
 
+const TASK_OUTCOME_FIELDS: &[FieldDesc] = fields!(TaskOutcome, [
+    id: "u64", kind: "u32", state: "u32", reason: "u32", goal_index: "u32", n_goals: "u32", goals_reached: "u32",
+    pos_err_m: "f64", rot_err_rad: "f64", pos_tolerance_m: "f64", rot_tolerance_rad: "f64", started_ns: "u64",
+    ended_ns: "u64", detail: "u8[128]",
+]);
+
 /// A frame type that the recorder stores: its field list for the schema.
 pub trait Recorded: Frame {
     /// Every field, in order.
@@ -77,7 +83,14 @@ impl Recorded for VelocitySegment {
 impl Recorded for TaskCommand {
     const FIELDS: &'static [FieldDesc] = fields!(TaskCommand, [
         header: "Header", kind: "u32", n_targets: "u32", targets: "f64[8][7]", weights: "f64[3]", body_id: "i32",
-        flags: "u32",
+        flags: "u32", id: "u64", pos_tolerance_m: "f64", rot_tolerance_rad: "f64", speed: "f64", timeout_s: "f64",
+        offset: "f64[7]", body_name: "u8[32]",
+    ]);
+}
+
+impl Recorded for TaskStatus {
+    const FIELDS: &'static [FieldDesc] = fields!(TaskStatus, [
+        header: "Header", current: "TaskOutcome", n_recent: "u32", reserved: "u32", recent: "TaskOutcome[8]",
     ]);
 }
 
@@ -159,6 +172,7 @@ pub fn schema_json<F: Recorded>() -> String {
             "Header": {"size": core::mem::size_of::<Header>(), "fields": fields_json(HEADER_FIELDS)},
             "MocapBody": {"size": core::mem::size_of::<MocapBody>(), "fields": fields_json(BODY_FIELDS)},
             "TruthBody": {"size": core::mem::size_of::<TruthBody>(), "fields": fields_json(TRUTH_BODY_FIELDS)},
+            "TaskOutcome": {"size": core::mem::size_of::<TaskOutcome>(), "fields": fields_json(TASK_OUTCOME_FIELDS)},
         },
         "notes": "units: rad, rad/s, rad/s^2, m, ns (CLOCK_MONOTONIC of the publisher); quaternions (w, x, y, z); \
                   enums (servo_state, role, shape, kind) stored as u32, see shm_types",
@@ -248,6 +262,7 @@ mod tests {
         check_fields::<MocapFrame>();
         check_fields::<VelocitySegment>();
         check_fields::<TaskCommand>();
+        check_fields::<TaskStatus>();
         check_fields::<ServoStatus>();
         check_fields::<OperatorCommand>();
         check_fields::<PlannerStatus>();

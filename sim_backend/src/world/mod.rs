@@ -8,6 +8,7 @@
 //! - [`geometry`]: scalar reference signed distances (capsule vs sphere, box, capsule, plane).
 //! - [`scene`]: typed, validated scene TOML ([`Scene::load`]).
 //! - [`optimizer`]: the planner's optimizer choice and the iCEM / MPPI parameters of a scene.
+//! - [`reach`]: whether a goal pose can be reached within the joint limits and the safety distance.
 //! - [`rollout`]: the f32 structure-of-arrays batch rollout ([`WorldModel`], [`QBlock`], [`RolloutBlock`]).
 
 pub mod geometry;
@@ -15,6 +16,7 @@ pub mod ik;
 pub mod lanes;
 pub mod mesh;
 pub mod optimizer;
+pub mod reach;
 pub mod robot;
 pub mod rollout;
 pub mod scene;

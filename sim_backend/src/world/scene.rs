@@ -1070,7 +1070,9 @@ impl Scene {
                         ));
                     }
                 }
-                if goals.is_empty() {
+                // A reach scene without goals holds the arm at its start pose until a task arrives (`urcem up`);
+                // an offline plan needs its goal.
+                if goals.is_empty() && t.kind == TaskKind::Offline {
                     return Err(v.err(
                         "goals",
                         "none",

@@ -16,7 +16,7 @@ use planner::node::progress::{ProgressFile, Saved};
 use planner::{NodeTick, PlannerNode, SegmentKind};
 use shm_types::clock::monotonic_ns;
 use shm_types::ipc::Domain;
-use shm_types::{JointState, MocapFrame, PlannerStatus, TaskCommand, VelocitySegment};
+use shm_types::{JointState, MocapFrame, PlannerStatus, TaskCommand, TaskStatus, VelocitySegment};
 use sim_backend::world::Scene;
 
 /// urcem-planner: the CEM model-predictive planner process.
@@ -135,9 +135,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let ipc = domain.node("urcem-planner")?;
     let mut js_sub = ipc.subscriber::<JointState>()?;
     let mut mocap_sub = ipc.subscriber_with_buffer::<MocapFrame>(planner::node::MOCAP_QUEUE)?;
-    let mut task_sub = ipc.subscriber::<TaskCommand>()?;
+    let mut task_sub = ipc.subscriber_with_buffer::<TaskCommand>(planner::node::TASK_QUEUE)?;
     let mut seg_pub = ipc.publisher::<VelocitySegment>()?;
     let mut status_pub = ipc.publisher::<PlannerStatus>()?;
+    let mut task_status_pub = ipc.publisher::<TaskStatus>()?;
 
     let term = shm_types::signals::StopFlag::install().context("installing signal handlers")?;
     let p = node.planner();
@@ -177,7 +178,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         while let Some(m) = mocap_sub.next_frame()? {
             node.receive_mocap(&m);
         }
-        if let Some(t) = task_sub.latest()? {
+        while let Some(t) = task_sub.next_frame()? {
             node.receive_task(&t);
         }
         let Some(js) = js else { continue };
@@ -222,6 +223,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         status.tick_ns = tick_ns;
         status.header.stamp_ns = monotonic_ns();
         let _ = status_pub.publish(&status);
+        let mut task_status = *node.task_status();
+        task_status.header.stamp_ns = status.header.stamp_ns;
+        let _ = task_status_pub.publish(&task_status);
         if let Some((file, _)) = &progress {
             let now = node.progress();
             if saved != Some(now) {

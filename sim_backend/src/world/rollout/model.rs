@@ -446,6 +446,10 @@ impl WorldModel {
     pub fn margin(&self) -> f64 {
         self.margin as f64
     }
+    /// The scene name of obstacle `idx`.
+    pub fn obstacle_name(&self, idx: usize) -> Option<&str> {
+        self.obstacle_names.get(idx).map(|(n, _)| n.as_str())
+    }
     /// Index of the obstacle with this scene name.
     pub fn obstacle_by_name(&self, name: &str) -> Option<usize> {
         self.obstacle_names.iter().position(|(n, _)| n == name)

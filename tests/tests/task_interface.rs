@@ -1,0 +1,383 @@
+//! Programs drive the running controller: `urcem up --sim` (urcem-sim, urcem-servo, urcem-planner in one domain)
+//! and `urcem task` against it. Every verdict on where the arm is comes from urcem-sim's truth (`WorldTruth` q
+//! through the scene's kinematics), never from the planner's report.
+//!
+//! Needs every workspace binary built in the test's profile (`scripts/test` builds them first).
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use shm_types::ipc::Domain;
+use shm_types::{JointState, ServoStatus, WorldTruth};
+use sim_backend::world::Scene;
+use test_support::{repo, wait_for, wait_until};
+
+fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    exe.parent().and_then(|d| d.parent()).unwrap().to_path_buf()
+}
+
+fn urcem() -> PathBuf {
+    let p = bin_dir().join("urcem");
+    assert!(
+        p.is_file() && bin_dir().join("urcem-sim").is_file(),
+        "the workspace binaries are not built in {}: run `cargo build --workspace --bins` with this profile",
+        bin_dir().display()
+    );
+    p
+}
+
+/// A running `urcem up --sim`, stopped (SIGTERM) on drop.
+struct Up {
+    child: Child,
+    domain: String,
+    out: PathBuf,
+}
+
+impl Up {
+    fn start(name: &str, addr: &str) -> Self {
+        let domain = format!("up{name}{}", std::process::id());
+        let out = std::env::temp_dir().join(format!("urcem-e2e-up-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let child = Command::new(urcem())
+            .args([
+                "up",
+                "--sim",
+                "--quiet",
+                "--no-record",
+                "--scene",
+                "cell",
+                "--bind",
+                addr,
+            ])
+            .args(["--domain", &domain, "--out"])
+            .arg(&out)
+            .current_dir(repo())
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("starting urcem up");
+        let up = Up { child, domain, out };
+        // Ready when the planner answers `urcem task status`.
+        wait_until(
+            "urcem up to answer `urcem task status`",
+            Duration::from_secs(60),
+            || {
+                let o = up.task(&["status"]);
+                o.status.success()
+            },
+        );
+        up
+    }
+
+    /// `urcem task ARGS --domain D`.
+    fn task(&self, args: &[&str]) -> Output {
+        Command::new(urcem())
+            .arg("task")
+            .args(args)
+            .args(["--domain", &self.domain])
+            .current_dir(repo())
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("running urcem task")
+    }
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on the pid of our own child.
+        unsafe {
+            libc::kill(self.child.id() as i32, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while Instant::now() < deadline {
+            if self.child.try_wait().ok().flatten().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        eprintln!(
+            "urcem up did not stop on SIGTERM; logs in {}",
+            self.out.display()
+        );
+    }
+}
+
+/// The newest frames of a topic, taken off shared memory by a thread (the truth runs at 500 Hz).
+struct Feed<F: shm_types::Frame> {
+    frames: Arc<Mutex<Vec<F>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl<F: shm_types::Frame> Feed<F> {
+    fn start(domain: &str) -> Self {
+        let frames = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (f, s, d) = (frames.clone(), stop.clone(), domain.to_string());
+        let thread = std::thread::spawn(move || {
+            let node = Domain::new(&d)
+                .unwrap()
+                .node(&format!("e2e-feed-{}", F::NAME))
+                .unwrap();
+            let mut sub = node
+                .subscriber_with_buffer::<F>(shm_types::ipc::MAX_BUFFER)
+                .unwrap();
+            while !s.load(Ordering::Relaxed) {
+                while let Ok(Some(x)) = sub.next_frame() {
+                    f.lock().unwrap().push(x);
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        });
+        Self {
+            frames,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn take(&self) -> Vec<F> {
+        std::mem::take(&mut *self.frames.lock().unwrap())
+    }
+}
+
+impl<F: shm_types::Frame> Drop for Feed<F> {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn cell() -> Scene {
+    Scene::load(&repo().join("config/scenes/cell.toml")).unwrap()
+}
+
+/// The true TCP pose of the newest truth frame: (position, orientation, q, |qd|max).
+fn true_pose(scene: &Scene, t: &WorldTruth) -> (glam::DVec3, glam::DQuat) {
+    let k = scene.robot.fk(&t.q);
+    (k.tcp_position, k.tcp_orientation)
+}
+
+fn pose_arg(scene: &Scene, q: &[f64; 6]) -> (String, glam::DVec3, glam::DQuat) {
+    let k = scene.robot.fk(q);
+    let (p, o) = (k.tcp_position, k.tcp_orientation);
+    (
+        format!("{},{},{},{},{},{},{}", p.x, p.y, p.z, o.w, o.x, o.y, o.z),
+        p,
+        o,
+    )
+}
+
+fn json_of(o: &Output) -> Value {
+    let text = String::from_utf8_lossy(&o.stdout);
+    serde_json::from_str(text.trim()).unwrap_or_else(|e| {
+        panic!(
+            "urcem task printed no JSON ({e}): stdout {text} stderr {}",
+            String::from_utf8_lossy(&o.stderr)
+        )
+    })
+}
+
+fn pose_errors(p: glam::DVec3, q: glam::DQuat, gp: glam::DVec3, gq: glam::DQuat) -> (f64, f64) {
+    planner::node::task::pose_errors(p, q, gp, gq)
+}
+
+/// Three poses (the TCP poses of three joint configurations around the cell's start, clear of its spheres).
+const POSES_Q: [[f64; 6]; 3] = [
+    [1.25, -1.7, 1.6, -1.3, -1.6, 0.2],
+    [1.75, -1.9, 1.9, -1.5, -1.5, -0.3],
+    [1.5, -1.6, 1.5, -1.2, -1.7, 0.4],
+];
+
+#[test]
+fn urcem_task_goto_reaches_three_poses_to_a_millimetre_on_the_truth_and_rejections_do_not_move_the_arm()
+ {
+    let scene = cell();
+    let up = Up::start("goto", "127.78.1.1");
+    let truth = Feed::<WorldTruth>::start(&up.domain);
+    let newest = |what: &str| -> WorldTruth {
+        wait_for(what, Duration::from_secs(5), || {
+            truth.take().last().copied()
+        })
+    };
+
+    for (i, q) in POSES_Q.iter().enumerate() {
+        let (arg, gp, gq) = pose_arg(&scene, q);
+        let o = up.task(&[
+            "goto",
+            "--pose",
+            &arg,
+            "--wait",
+            "--json",
+            "--timeout",
+            "40",
+        ]);
+        let v = json_of(&o);
+        assert!(
+            o.status.success() && v["state"] == "reached",
+            "pose {}: exit {:?}, {v}; logs in {}",
+            i + 1,
+            o.status.code(),
+            up.out.display()
+        );
+        // The truth confirms it: the true TCP within 1 mm / 0.02 rad (it settles within a second of the claim).
+        let mut last = (f64::NAN, f64::NAN);
+        wait_until(
+            &format!("the true TCP at pose {} (last {last:?})", i + 1),
+            Duration::from_secs(3),
+            || {
+                let (p, r) = true_pose(&scene, &newest("truth"));
+                last = pose_errors(p, r, gp, gq);
+                last.0 <= 0.001 && last.1 <= 0.02
+            },
+        );
+        eprintln!(
+            "pose {}: reached in {:.2} s, planner {:.3} mm, truth {:.3} mm {:.4} rad",
+            i + 1,
+            v["duration_s"].as_f64().unwrap_or(f64::NAN),
+            v["pos_err_m"].as_f64().unwrap_or(f64::NAN) * 1e3,
+            last.0 * 1e3,
+            last.1
+        );
+    }
+
+    // Rejections: out of reach, inside an obstacle (the centre of sphere_large), NaN. None moves the arm.
+    let before = newest("truth before the rejections");
+    let o0 = before.q;
+    let rejected = [
+        ("5.0,0.0,0.3,0,0,1,0", 3, "out_of_reach"),
+        ("-0.15,-0.486,0.309,0,0,1,0", 3, "inside_obstacle"),
+    ];
+    for (pose, code, reason) in rejected {
+        let o = up.task(&["goto", "--pose", pose, "--wait", "--json"]);
+        let v = json_of(&o);
+        assert_eq!(o.status.code(), Some(code), "{pose}: {v}");
+        assert_eq!(v["state"], "rejected", "{pose}: {v}");
+        assert_eq!(v["reason"], reason, "{pose}: {v}");
+        assert!(!v["detail"].as_str().unwrap_or("").is_empty(), "{v}");
+    }
+    let o = up.task(&["goto", "--pose", "NaN,0,0.3,0,0,1,0", "--wait"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("finite"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = up.task(&["goto", "--pose", "0.1,-0.4,0.3,0,0,0,0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("unit quaternion"));
+    // The arm stayed where it was, on the truth, through all of them.
+    std::thread::sleep(Duration::from_millis(300));
+    let moved = truth
+        .take()
+        .iter()
+        .flat_map(|t| t.q.iter().zip(&o0).map(|(a, b)| (a - b).abs()))
+        .fold(0.0, f64::max);
+    assert!(
+        moved < 2e-3,
+        "the arm moved {moved} rad during the rejected tasks"
+    );
+
+    let o = up.task(&["status", "--json"]);
+    let v = json_of(&o);
+    assert_eq!(v["recent"][0]["reason"], "inside_obstacle", "{v}");
+}
+
+#[test]
+fn a_task_preempted_mid_motion_keeps_the_command_continuous() {
+    let scene = cell();
+    let up = Up::start("preempt", "127.78.1.2");
+    let js = Feed::<JointState>::start(&up.domain);
+    let servo = Feed::<ServoStatus>::start(&up.domain);
+    let truth = Feed::<WorldTruth>::start(&up.domain);
+    let servo_cfg =
+        rt_loop::config::ServoConfig::load(&repo().join("config/servo-sim.toml")).unwrap();
+    let period_s = servo_cfg.tick_config().period_ns as f64 * 1e-9;
+    let a_max = servo_cfg.tick_config().limits.a_max;
+    let clamps = |what| {
+        wait_for(what, Duration::from_secs(5), || {
+            servo.take().last().map(|s| (s.clamps, s.segments_invalid))
+        })
+    };
+    let before = clamps("servo status before");
+
+    let (far, _, _) = pose_arg(&scene, &POSES_Q[0]);
+    let o = up.task(&["goto", "--pose", &far]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Mid-motion: the true arm moves faster than 0.1 rad/s in some joint.
+    wait_until(
+        "the arm moving towards the first pose",
+        Duration::from_secs(10),
+        || {
+            truth
+                .take()
+                .iter()
+                .any(|t| t.qd.iter().any(|v| v.abs() > 0.1))
+        },
+    );
+    js.take();
+    let (other, gp, gq) = pose_arg(&scene, &POSES_Q[1]);
+    let o = up.task(&[
+        "goto",
+        "--pose",
+        &other,
+        "--wait",
+        "--json",
+        "--timeout",
+        "40",
+    ]);
+    let v = json_of(&o);
+    assert!(o.status.success(), "{v}; logs in {}", up.out.display());
+    let st = json_of(&up.task(&["status", "--json"]));
+    assert!(
+        st["recent"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|r| r["state"] == "preempted"),
+        "the first task ended preempted: {st}"
+    );
+    // The commanded velocity over the whole preemption: no step above one servo period's acceleration limit.
+    let states = js.take();
+    assert!(states.len() > 100, "{} joint states", states.len());
+    let mut worst = 0.0f64;
+    for w in states.windows(2) {
+        let dt = (w[1].header.stamp_ns.saturating_sub(w[0].header.stamp_ns)) as f64 * 1e-9;
+        if w[1].header.seq != w[0].header.seq + 1 {
+            continue;
+        }
+        for j in 0..6 {
+            let step = (w[1].qd_cmd[j] - w[0].qd_cmd[j]).abs();
+            let allowed = a_max[j] * period_s.max(dt) * 1.01 + 1e-9;
+            worst = worst.max(step / allowed);
+        }
+    }
+    assert!(
+        worst <= 1.0,
+        "a command step of {worst:.2} times the acceleration limit"
+    );
+    let after = clamps("servo status after");
+    assert_eq!(
+        after, before,
+        "(clamps, invalid segments) changed during the preemption"
+    );
+    let t = wait_for("truth", Duration::from_secs(5), || {
+        truth.take().last().copied()
+    });
+    let (p, r) = true_pose(&scene, &t);
+    let (pe, re) = pose_errors(p, r, gp, gq);
+    assert!(
+        pe < 0.002 && re < 0.03,
+        "the true TCP at the second pose: {pe} m, {re} rad"
+    );
+}
