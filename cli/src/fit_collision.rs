@@ -714,7 +714,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             args.inset,
         )?;
         if !args.dry_run {
-            let text = std::fs::read_to_string(tool)?;
+            let text = shm_types::config_error::read(tool)?;
             let new = replace_tool_capsules(&text, &fit.capsules, &note);
             // what we write must read back as the same capsules
             let back =

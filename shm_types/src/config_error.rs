@@ -16,7 +16,8 @@ use serde::de::DeserializeOwned;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum ConfigErrorKind {
-    /// The file cannot be read (missing, no permission); `detail` is the OS error.
+    /// The file cannot be read (missing, no permission, not UTF-8, larger than [`MAX_CONFIG_BYTES`]); `detail` is
+    /// the OS error or what is wrong.
     Read,
     /// The text is not TOML; `detail` is the parser's message, `line`/`column` where.
     Syntax,
@@ -216,9 +217,61 @@ impl fmt::Display for ConfigError {
 
 impl std::error::Error for ConfigError {}
 
-/// Reads `file` as text, or [`ConfigErrorKind::Read`].
+/// Largest config file [`read`] accepts, bytes (1 MiB). The shipped scenes are a few kB; a file this large is a
+/// mistake (or an attack), and reading it whole would cost its size in memory before the parser refuses it.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// Reads `file` as text, or [`ConfigErrorKind::Read`]: missing, unreadable, not UTF-8, or larger than
+/// [`MAX_CONFIG_BYTES`] (see [`read_text`]).
 pub fn read(file: &Path) -> Result<String, ConfigError> {
-    std::fs::read_to_string(file).map_err(|e| ConfigError::read(file, &e))
+    read_text(file, MAX_CONFIG_BYTES).map_err(|e| {
+        let mut c = ConfigError::read(file, &e);
+        if e.kind() == std::io::ErrorKind::FileTooLarge {
+            c.allowed = Some(format!("at most {MAX_CONFIG_BYTES} bytes"));
+        }
+        c
+    })
+}
+
+/// Reads `file` as UTF-8 text of at most `limit` bytes, for loaders with an error type of their own (a missing
+/// file keeps [`std::io::ErrorKind::NotFound`]). At most `limit` + 1 bytes are read whatever the file's size, so
+/// a FIFO or a file still growing is refused as well as a large one: [`std::io::ErrorKind::FileTooLarge`], "file
+/// is N bytes; config files are limited to 1 MiB". Text that is not UTF-8 is
+/// [`std::io::ErrorKind::InvalidData`].
+pub fn read_text(file: &Path, limit: u64) -> std::io::Result<String> {
+    use std::io::Read as _;
+    let mut bytes = Vec::new();
+    std::fs::File::open(file)?
+        .take(limit.saturating_add(1))
+        .read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > limit {
+        // The size is asked only of a file already known to be too large, for the message; a FIFO says 0.
+        let size = std::fs::metadata(file)
+            .ok()
+            .map(|m| m.len())
+            .filter(|n| *n > limit)
+            .map_or(format!("more than {limit} bytes"), |n| format!("{n} bytes"));
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::FileTooLarge,
+            format!(
+                "file is {size}; config files are limited to {}",
+                bytes_text(limit)
+            ),
+        ));
+    }
+    String::from_utf8(bytes)
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e.utf8_error()))
+}
+
+/// `limit` as people say it: 1 MiB, 64 KiB, else bytes.
+fn bytes_text(limit: u64) -> String {
+    if limit >= 1 << 20 && limit % (1 << 20) == 0 {
+        format!("{} MiB", limit >> 20)
+    } else if limit >= 1 << 10 && limit % (1 << 10) == 0 {
+        format!("{} KiB", limit >> 10)
+    } else {
+        format!("{limit} bytes")
+    }
 }
 
 /// Parses TOML `text` (of `file`, when known) into `T`; errors keep the parser's message and position and name
@@ -493,5 +546,96 @@ mod tests {
             e.to_string().ends_with("missing; allowed a number > 0 (m)"),
             "{e}"
         );
+    }
+
+    fn temp(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("urcem-config-read-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn a_50_mb_valid_toml_file_is_refused_naming_the_file_and_the_limit() {
+        let dir = temp("big");
+        let big = dir.join("big.toml");
+        // Valid TOML (one key, then comments) of 50 MB.
+        let mut text = String::from("name = \"big\"\n");
+        let line = format!("# {}\n", "x".repeat(97));
+        while text.len() < 50 << 20 {
+            text.push_str(&line);
+        }
+        std::fs::write(&big, &text).unwrap();
+        let e = read(&big).unwrap_err();
+        assert_eq!(e.kind, ConfigErrorKind::Read);
+        assert_eq!(e.file.as_deref(), Some(big.as_path()));
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: cannot read: file is {} bytes; config files are limited to 1 MiB",
+                big.display(),
+                text.len()
+            )
+        );
+        assert_eq!(e.allowed.as_deref(), Some("at most 1048576 bytes"));
+        // One byte under, at and over the limit.
+        let mut edge = String::from("name = \"edge\"\n");
+        edge.push_str(&"#".repeat(MAX_CONFIG_BYTES as usize - edge.len() - 1));
+        edge.push('\n');
+        assert_eq!(edge.len() as u64, MAX_CONFIG_BYTES);
+        let at = dir.join("at.toml");
+        std::fs::write(&at, &edge).unwrap();
+        assert_eq!(read(&at).unwrap(), edge);
+        std::fs::write(&at, format!("{edge}\n")).unwrap();
+        assert!(
+            read(&at).unwrap_err().to_string().contains("file is 1048577 bytes"),
+            "one byte over"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_config_that_never_ends_is_read_only_up_to_the_limit() {
+        // A FIFO has no size to check first: the reader must stop at the limit, not read until the writer stops.
+        let dir = temp("fifo");
+        let fifo = dir.join("endless.toml");
+        let c = std::ffi::CString::new(fifo.as_os_str().as_encoded_bytes()).unwrap();
+        // SAFETY: `c` is a valid NUL-terminated path.
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let writer = {
+            let fifo = fifo.clone();
+            std::thread::spawn(move || {
+                use std::io::Write as _;
+                let mut f = std::fs::OpenOptions::new().write(true).open(&fifo).unwrap();
+                let line = [b'#'; 1024];
+                let mut written = 0u64;
+                // 8 MiB unless the reader hangs up first.
+                while written < 8 << 20 && f.write_all(&line).is_ok() {
+                    written += line.len() as u64;
+                }
+                written
+            })
+        };
+        let e = read(&fifo).unwrap_err();
+        let written = writer.join().unwrap();
+        assert_eq!(e.kind, ConfigErrorKind::Read);
+        assert!(
+            e.to_string()
+                .ends_with("file is more than 1048576 bytes; config files are limited to 1 MiB"),
+            "{e}"
+        );
+        assert!(written < 8 << 20, "the reader read {written} bytes: all of them");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_config_that_is_not_utf8_is_a_read_error() {
+        let dir = temp("utf8");
+        let f = dir.join("latin1.toml");
+        std::fs::write(&f, b"name = \"caf\xe9\"\n").unwrap();
+        let e = read(&f).unwrap_err();
+        assert_eq!(e.kind, ConfigErrorKind::Read);
+        assert!(e.to_string().contains("invalid utf-8"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -67,8 +67,7 @@ fn write_config(path: &Path, table: &toml::Table) -> anyhow::Result<()> {
 }
 
 fn load_table(path: &Path) -> anyhow::Result<toml::Table> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = shm_types::config_error::read(path)?;
     toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))
 }
 
@@ -85,7 +84,7 @@ fn set(table: &mut toml::Table, section: &str, key: &str, value: toml::Value) {
 /// on the run's address and domain), planner.toml, mocap.toml. Returns the servo's tick period, ns.
 fn write_configs(l: &Launch<'_>) -> anyhow::Result<u64> {
     let out = l.out;
-    let cfg_dir = super::config_dir()?;
+    let cfg_dir = super::config_dir(Some(&l.scenario.scene_file))?;
     let mut servo = load_table(&cfg_dir.join("servo-sim.toml"))?;
     set(&mut servo, "robot", "host", l.addr.to_string().into());
     set(&mut servo, "ipc", "domain", l.domain.into());

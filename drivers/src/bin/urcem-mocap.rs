@@ -453,7 +453,7 @@ fn replay(
 
 fn calibrate(points: &std::path::Path) -> Result<()> {
     let file = points.display().to_string();
-    let text = std::fs::read_to_string(points).with_context(|| format!("reading {file}"))?;
+    let text = shm_types::config_error::read(points)?;
     let pairs = mocap::read_points_csv(&file, &text)?;
     let c =
         mocap::calibrate(&pairs).with_context(|| format!("{file}: {} point pairs", pairs.len()))?;

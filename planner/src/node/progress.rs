@@ -108,13 +108,15 @@ impl ProgressFile {
             what: "creating the state folder",
             source,
         })?;
-        let bytes = std::fs::read(&scene.path).map_err(|source| ProgressError::Io {
-            file: scene.path.clone(),
-            what: "reading the scene for its hash",
-            source,
-        })?;
+        let text =
+            shm_types::config_error::read_text(&scene.path, shm_types::config_error::MAX_CONFIG_BYTES)
+                .map_err(|source| ProgressError::Io {
+                    file: scene.path.clone(),
+                    what: "reading the scene for its hash",
+                    source,
+                })?;
         let mut h = Fnv::new();
-        h.write(&bytes);
+        h.write(text.as_bytes());
         let scene_hash = format!("{:016x}", h.finish());
         let safe: String = scene
             .name
@@ -141,7 +143,10 @@ impl ProgressFile {
 
     /// The saved progress; `None` when there is no file yet.
     pub fn load(&self) -> Result<Option<Saved>, ProgressError> {
-        let text = match std::fs::read_to_string(&self.path) {
+        let text = match shm_types::config_error::read_text(
+            &self.path,
+            shm_types::config_error::MAX_CONFIG_BYTES,
+        ) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(source) => {
@@ -296,6 +301,14 @@ mod tests {
         std::fs::write(f.path(), foreign).unwrap();
         let e = f.load().unwrap_err().to_string();
         assert!(e.contains("push"), "{e}");
+        // A progress file is a config-sized file: 2 MB of it is refused unread, naming the limit.
+        std::fs::write(f.path(), "#".repeat(2 << 20)).unwrap();
+        let e = f.load().unwrap_err().to_string();
+        assert!(
+            e.contains(&f.path().display().to_string())
+                && e.contains("file is 2097152 bytes; config files are limited to 1 MiB"),
+            "{e}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 
