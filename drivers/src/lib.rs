@@ -6,8 +6,10 @@
 //! - [`dashboard`]: the dashboard server client (TCP 29999).
 //! - [`natnet`], [`vrpn`]: motion-capture protocols (codecs and clients).
 //! - [`mocap`]: the ingest pipeline: mocap → robot base transform, calibration, body roles.
+//! - [`log_limit`]: rate limits for log lines a peer causes (the client's and urcem-sim's).
 
 pub mod dashboard;
+pub mod log_limit;
 pub mod mocap;
 pub mod natnet;
 pub mod rtde;

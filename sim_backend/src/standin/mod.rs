@@ -15,6 +15,12 @@ pub mod model;
 pub(crate) mod motion;
 pub mod rng;
 pub(crate) mod rtde_server;
+/// The limits of the RTDE server: package size, recipes, the rate and length of its log lines about clients.
+pub mod rtde_limits {
+    pub use super::rtde_server::{
+        LOG_BURST, LOG_TEXT_MAX, LOG_WINDOW, MAX_CLIENT_PACKAGE, MAX_RECIPES,
+    };
+}
 pub mod script;
 pub mod server;
 pub mod sim;

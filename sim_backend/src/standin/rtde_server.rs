@@ -4,15 +4,19 @@
 //! connection in v2), sent at their requested frequency on the controller's cycle (each package carries the
 //! snapshot of one controller cycle); `NOT_FOUND` for unknown names; input recipes with `IN_USE` when another
 //! connection owns a field; any number of clients. A malformed, truncated or oversized package closes only that
-//! connection, with a log line.
+//! connection, with a log line. Every log line a client can cause goes through one rate limit per server
+//! ([`LOG_BURST`] lines per [`LOG_WINDOW`], then a summary of what was suppressed: `drivers::log_limit`, as the RTDE
+//! client's for controller text messages), and a client's text in it (recipe names, text messages) is cut at
+//! [`LOG_TEXT_MAX`] bytes: a client sending junk recipes in a loop cannot fill the disk with the log.
 
 use std::collections::HashMap;
 use std::io::Write;
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
+use drivers::log_limit::{Clipped, LogLimit, Suppressed};
 use drivers::rtde::wire::{
     self, ClientMessage, ControllerVersion, FieldType, IN_USE, NOT_FOUND, PackageDecoder,
     PackageType, ProtocolVersion, ServerMessage, TextMessage, Value, WireError,
@@ -26,6 +30,49 @@ use super::sim::Shared;
 pub const MAX_CLIENT_PACKAGE: usize = 16 * 1024;
 /// Most recipes (output + input) one connection may set up.
 pub const MAX_RECIPES: usize = 64;
+/// Log lines about clients per [`LOG_WINDOW`] (all connections together) before the rest are counted and summarised.
+pub const LOG_BURST: u32 = 20;
+/// The window of [`LOG_BURST`], and how often a summary of suppressed lines is logged.
+pub const LOG_WINDOW: Duration = Duration::from_secs(1);
+/// Most bytes of a client's text (recipe names and types, a text message) in one log line.
+pub const LOG_TEXT_MAX: usize = 256;
+
+/// Logs (`info!(…)`, `warn!(…)`) through the server's rate limit ([`LOG_BURST`]): every line a client can cause.
+macro_rules! limited {
+    ($log_limit:expr, $log:ident!($($arg:tt)*)) => {
+        if admit(&$log_limit) {
+            $log!($($arg)*);
+        }
+    };
+}
+
+/// Whether a log line about a client may be logged now (see [`LOG_BURST`]); logs the summary of a window that ended.
+fn admit(limit: &Mutex<LogLimit>) -> bool {
+    limit
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .admit(Instant::now(), summarise)
+}
+
+/// Logs the summary of a window that ended with lines suppressed (the flood stopped: no line to carry it).
+fn flush_log(limit: &Mutex<LogLimit>) {
+    let mut l = limit.lock().unwrap_or_else(|e| e.into_inner());
+    if l.pending() {
+        l.roll(Instant::now(), summarise);
+    }
+}
+
+fn summarise(s: &Suppressed) {
+    warn!(
+        suppressed = s.count,
+        total_suppressed = s.total,
+        "RTDE server: suppressed {} log lines about clients in the last {:.1} s (more than {} per {:.0} s)",
+        s.count,
+        s.over.as_secs_f64(),
+        s.burst,
+        LOG_WINDOW.as_secs_f64()
+    );
+}
 
 /// An output variable resolved once at setup.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -352,6 +399,8 @@ pub struct RtdeServer {
     persona: Persona,
     owners: Mutex<HashMap<String, u64>>,
     next_conn: AtomicU64,
+    /// The rate limit of every log line about clients (shared with the connections' output threads).
+    log: Arc<Mutex<LogLimit>>,
 }
 
 impl RtdeServer {
@@ -362,6 +411,7 @@ impl RtdeServer {
             persona,
             owners: Mutex::new(HashMap::new()),
             next_conn: AtomicU64::new(1),
+            log: Arc::new(Mutex::new(LogLimit::new(LOG_BURST, LOG_WINDOW))),
         })
     }
 
@@ -377,16 +427,20 @@ impl RtdeServer {
             match listener.accept() {
                 Ok((stream, peer)) => {
                     let id = self.next_conn.fetch_add(1, Ordering::Relaxed);
-                    info!(%peer, conn = id, "RTDE client connected");
+                    limited!(self.log, info!(%peer, conn = id, "RTDE client connected"));
                     let me = self.clone();
                     let _ = std::thread::Builder::new()
                         .name(format!("rtde-conn-{id}"))
                         .spawn(move || {
                             match me.connection(stream, peer, id) {
-                                Ok(()) => info!(%peer, conn = id, "RTDE client disconnected"),
-                                Err(e) => {
+                                Ok(()) => limited!(
+                                    me.log,
+                                    info!(%peer, conn = id, "RTDE client disconnected")
+                                ),
+                                Err(e) => limited!(
+                                    me.log,
                                     warn!(%peer, conn = id, error = %e, "RTDE connection closed")
-                                }
+                                ),
                             }
                             me.owners
                                 .lock()
@@ -395,6 +449,7 @@ impl RtdeServer {
                         });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                    flush_log(&self.log);
                     std::thread::sleep(Duration::from_millis(20))
                 }
                 Err(e) => {
@@ -426,15 +481,18 @@ impl RtdeServer {
         let done = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let first_tick = self.shared.latest().tick;
         let out_thread = {
-            let (shared, writer, state, done) = (
+            let (shared, writer, state, done, log) = (
                 self.shared.clone(),
                 writer.clone(),
                 state.clone(),
                 done.clone(),
+                self.log.clone(),
             );
             std::thread::Builder::new()
                 .name(format!("rtde-out-{id}"))
-                .spawn(move || output_loop(&shared, &writer, &state, &done, peer, first_tick))?
+                .spawn(move || {
+                    output_loop(&shared, &writer, &state, &done, &log, peer, first_tick)
+                })?
         };
         let result = self.read_loop(stream, &writer, &state, id, peer);
         done.store(true, Ordering::SeqCst);
@@ -504,7 +562,7 @@ impl RtdeServer {
                 Ok(Some(p)) => p,
                 Ok(None) => return Ok(()),
                 Err(WireError::UnknownType { .. }) => {
-                    warn!(%peer, "RTDE package of unknown type skipped");
+                    limited!(self.log, warn!(%peer, "RTDE package of unknown type skipped"));
                     continue;
                 }
                 Err(e) => return Err(e.into()),
@@ -533,7 +591,7 @@ impl RtdeServer {
                     }
                     _ => false,
                 };
-                info!(%peer, requested = v, accepted, "RTDE protocol version");
+                limited!(self.log, info!(%peer, requested = v, accepted, "RTDE protocol version"));
                 // The reply is in the format of the version now in force.
                 ServerMessage::ProtocolVersionReply { accepted }.encode(st.version, reply)?;
             }
@@ -541,7 +599,11 @@ impl RtdeServer {
                 ServerMessage::UrControlVersion(self.version()).encode(version, reply)?;
             }
             ClientMessage::TextMessage(t) => {
-                info!(%peer, level = t.level, source = t.source, message = t.message, "RTDE text message from client");
+                limited!(
+                    self.log,
+                    info!(%peer, level = t.level, source = %Clipped(t.source, LOG_TEXT_MAX),
+                          message = %Clipped(t.message, LOG_TEXT_MAX), "RTDE text message from client")
+                );
             }
             ClientMessage::SetupOutputs {
                 frequency,
@@ -590,10 +652,16 @@ impl RtdeServer {
                 } else {
                     0
                 };
-                info!(%peer, recipe_id, frequency_hz = freq, names = variables, types = %type_list,
-                      "RTDE output recipe");
+                limited!(
+                    self.log,
+                    info!(%peer, recipe_id, frequency_hz = freq, names = %Clipped(variables, LOG_TEXT_MAX),
+                          types = %Clipped(&type_list, LOG_TEXT_MAX), "RTDE output recipe")
+                );
                 if !ok_freq {
-                    warn!(%peer, frequency_hz = freq, max_hz = max, "RTDE output frequency out of range");
+                    limited!(
+                        self.log,
+                        warn!(%peer, frequency_hz = freq, max_hz = max, "RTDE output frequency out of range")
+                    );
                 }
                 let rid = (version == ProtocolVersion::V2).then_some(recipe_id);
                 ServerMessage::SetupOutputsReply {
@@ -643,7 +711,11 @@ impl RtdeServer {
                 } else {
                     0
                 };
-                info!(%peer, recipe_id, names = variables, types = %type_list, "RTDE input recipe");
+                limited!(
+                    self.log,
+                    info!(%peer, recipe_id, names = %Clipped(variables, LOG_TEXT_MAX),
+                          types = %Clipped(&type_list, LOG_TEXT_MAX), "RTDE input recipe")
+                );
                 ServerMessage::SetupInputsReply {
                     recipe_id,
                     types: &type_list,
@@ -658,17 +730,20 @@ impl RtdeServer {
                         r.next_due_ns = 0;
                     }
                 }
-                info!(%peer, accepted, "RTDE start");
+                limited!(self.log, info!(%peer, accepted, "RTDE start"));
                 ServerMessage::StartReply { accepted }.encode(version, reply)?;
             }
             ClientMessage::Pause => {
                 st.started = false;
-                info!(%peer, "RTDE pause");
+                limited!(self.log, info!(%peer, "RTDE pause"));
                 ServerMessage::PauseReply { accepted: true }.encode(version, reply)?;
             }
             ClientMessage::DataPackage { recipe_id, payload } => {
                 let Some(r) = st.inputs.iter().find(|r| r.id == recipe_id) else {
-                    warn!(%peer, recipe_id, "RTDE input data for an unknown recipe ignored");
+                    limited!(
+                        self.log,
+                        warn!(%peer, recipe_id, "RTDE input data for an unknown recipe ignored")
+                    );
                     let text = format!("unknown input recipe id {recipe_id}");
                     ServerMessage::TextMessage(TextMessage {
                         message: &text,
@@ -690,7 +765,7 @@ impl RtdeServer {
                 if !st.started && !st.warned_inputs_before_start {
                     // A controller applies input packages without a start (ur_rtde's RTDEIOInterface never sends
                     // one); only output packages wait for it.
-                    info!(%peer, "RTDE input data without a start: applied");
+                    limited!(self.log, info!(%peer, "RTDE input data without a start: applied"));
                     st.warned_inputs_before_start = true;
                 }
                 drop(st);
@@ -712,6 +787,7 @@ fn output_loop(
     writer: &Mutex<TcpStream>,
     state: &Mutex<ConnState>,
     done: &std::sync::atomic::AtomicBool,
+    log: &Mutex<LogLimit>,
     peer: SocketAddr,
     first_tick: u64,
 ) {
@@ -754,7 +830,7 @@ fn output_loop(
                     value(*v, snap).encode(&mut buf);
                 }
                 if let Err(e) = wire::finish_package(&mut buf, start) {
-                    warn!(%peer, error = %e, "RTDE output recipe too large");
+                    limited!(log, warn!(%peer, error = %e, "RTDE output recipe too large"));
                     buf.truncate(start);
                 }
             }

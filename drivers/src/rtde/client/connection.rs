@@ -10,6 +10,7 @@ use crate::rtde::wire::{
 };
 
 use super::RtdeError;
+use crate::log_limit::{self, LogLimit, Suppressed};
 
 /// Default RTDE port.
 pub const RTDE_PORT: u16 = 30004;
@@ -98,14 +99,12 @@ pub const TEXT_LOG_BURST: u32 = 10;
 pub const TEXT_LOG_WINDOW: Duration = Duration::from_secs(1);
 
 /// Rate limit for the controller's text messages (`M`): at most [`TEXT_LOG_BURST`] lines per [`TEXT_LOG_WINDOW`],
-/// then one summary line per window with the number suppressed and the last one's text. A controller (or a broken
-/// proxy) flooding messages cannot flood the log. No allocation: the last text is kept in a fixed buffer.
+/// then one summary line per window with the number suppressed and the last one's text (a [`LogLimit`]). A
+/// controller (or a broken proxy) flooding messages cannot flood the log. No allocation: the last text is kept in a
+/// fixed buffer.
 #[derive(Debug)]
 pub struct TextLog {
-    window_start: Option<Instant>,
-    logged: u32,
-    suppressed: u64,
-    suppressed_total: u64,
+    limit: LogLimit,
     last: [u8; 160],
     last_len: usize,
     last_level: u8,
@@ -114,10 +113,7 @@ pub struct TextLog {
 impl Default for TextLog {
     fn default() -> Self {
         Self {
-            window_start: None,
-            logged: 0,
-            suppressed: 0,
-            suppressed_total: 0,
+            limit: LogLimit::new(TEXT_LOG_BURST, TEXT_LOG_WINDOW),
             last: [0; 160],
             last_len: 0,
             last_level: 3,
@@ -135,60 +131,48 @@ fn emit(level: u8, source: &str, message: &str) {
     }
 }
 
+/// The summary line of a window that suppressed messages; `last` (level `level`) is the last one suppressed.
+fn summarise(s: &Suppressed, last: &[u8], level: u8) {
+    let last = core::str::from_utf8(last).unwrap_or("");
+    tracing::warn!(
+        suppressed = s.count,
+        total_suppressed = s.total,
+        "RTDE controller messages: suppressed {} in the last {:.1} s (more than {} per second); last (level {}): \
+         {last}",
+        s.count,
+        s.over.as_secs_f64(),
+        s.burst,
+        level,
+    );
+}
+
 impl TextLog {
     /// Handles one message received at `now`.
     pub fn message(&mut self, t: &wire::TextMessage<'_>, now: Instant) {
-        self.roll(now);
-        if self.logged < TEXT_LOG_BURST {
-            self.logged += 1;
+        let (last, level) = (&self.last[..self.last_len], self.last_level);
+        if self.limit.admit(now, |s| summarise(s, last, level)) {
             emit(t.level, t.source, t.message);
             return;
         }
-        self.suppressed += 1;
-        self.suppressed_total += 1;
-        let mut n = t.message.len().min(self.last.len());
-        while !t.message.is_char_boundary(n) {
-            n -= 1;
-        }
-        self.last[..n].copy_from_slice(&t.message.as_bytes()[..n]);
-        self.last_len = n;
+        let m = log_limit::clip(t.message, self.last.len());
+        self.last[..m.len()].copy_from_slice(m.as_bytes());
+        self.last_len = m.len();
         self.last_level = t.level;
     }
 
     /// Logs the summary of a window that has ended (call now and then, e.g. on every poll). Reads the clock only
     /// when something was suppressed.
     pub fn flush(&mut self) {
-        if self.suppressed > 0 {
-            self.roll(Instant::now());
+        if self.limit.pending() {
+            let (last, level) = (&self.last[..self.last_len], self.last_level);
+            self.limit
+                .roll(Instant::now(), |s| summarise(s, last, level));
         }
-    }
-
-    fn roll(&mut self, now: Instant) {
-        let start = *self.window_start.get_or_insert(now);
-        if now.duration_since(start) < TEXT_LOG_WINDOW {
-            return;
-        }
-        if self.suppressed > 0 {
-            let last = core::str::from_utf8(&self.last[..self.last_len]).unwrap_or("");
-            tracing::warn!(
-                suppressed = self.suppressed,
-                total_suppressed = self.suppressed_total,
-                "RTDE controller messages: suppressed {} in the last {:.1} s (more than {} per second); last \
-                 (level {}): {last}",
-                self.suppressed,
-                now.duration_since(start).as_secs_f64(),
-                TEXT_LOG_BURST,
-                self.last_level,
-            );
-        }
-        self.window_start = Some(now);
-        self.logged = 0;
-        self.suppressed = 0;
     }
 
     /// Messages not logged so far (summarised instead).
     pub fn suppressed_total(&self) -> u64 {
-        self.suppressed_total
+        self.limit.suppressed_total()
     }
 }
 
