@@ -176,6 +176,11 @@ pub(crate) fn check(
     }
 }
 
+/// Most samples per iteration any optimizer takes (`batch`); the Python world model's rollouts are capped at it too.
+pub const MAX_BATCH: usize = 1 << 20;
+// The range in `check_common`'s message.
+const _: () = assert!(MAX_BATCH == 1_048_576);
+
 /// The checks every optimizer makes: batch, grid steps, iterations, seedless ranges.
 pub(crate) fn check_common(
     batch: usize,
@@ -184,7 +189,7 @@ pub(crate) fn check_common(
     sigma_init: f64,
 ) -> Result<(), ConfigError> {
     check(
-        (1..=1 << 20).contains(&batch),
+        (1..=MAX_BATCH).contains(&batch),
         "batch",
         batch as f64,
         "1..=1048576",

@@ -4,7 +4,8 @@
 //! Bernstein trajectories), `Planner` (the scene's optimizer: offline plans and warm-started MPC ticks, its
 //! distribution, a settable warm-start mean and cost weights), `Episode` (`episode::Episode`: the lock-step stack
 //! on simulated time, with the planner on or off). Every Rust error becomes a `urcem.UrcemError` (a `ValueError`)
-//! carrying the Rust message; every array argument is checked for its shape and for NaN/inf before it reaches Rust.
+//! carrying the Rust message; every array argument is checked for its shape and for NaN/inf before it reaches Rust,
+//! every integer argument for its range (a negative one is a `UrcemError` naming it, not an `OverflowError`).
 //! Rollouts, ticks and episode steps run with the GIL released.
 // Index loops mirror the array layouts (sample, step, joint), as in the planner.
 #![allow(clippy::needless_range_loop)]
@@ -47,34 +48,17 @@ type Pair<'py> = (
 // ---------------------------------------------------------------------------------------------------------------
 // Scenes and config
 
-/// The config folder: `$URCEM_CONFIG_DIR`, else the first `config/` with `scenes/` above the working directory,
-/// else the repository's `config/` this module was built from.
-fn config_dir() -> PyResult<PathBuf> {
-    if let Ok(d) = std::env::var("URCEM_CONFIG_DIR")
-        && !d.is_empty()
-    {
-        return Ok(PathBuf::from(d));
-    }
-    if let Ok(cwd) = std::env::current_dir() {
-        for dir in cwd.ancestors() {
-            let c = dir.join("config");
-            if c.join("scenes").is_dir() {
-                return Ok(c);
-            }
-        }
-    }
-    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
-    if built.join("scenes").is_dir() {
-        return Ok(built);
-    }
-    Err(err(
-        "cannot find the config/ folder with scenes/ (run inside the urcem repository or set URCEM_CONFIG_DIR)",
-    ))
+/// The config folder for `scene` (a scene file, when there is one): `$URCEM_CONFIG_DIR`, else the first `config/`
+/// with `scenes/` above the scene file, else above the working directory, else the repository's `config/` this
+/// module was built from ([`episode::config_dir`], the CLI's search).
+fn config_dir(scene: Option<&Path>) -> PyResult<PathBuf> {
+    let starts: Vec<PathBuf> = std::env::current_dir().into_iter().collect();
+    episode::config_dir::find(scene, &starts).map_err(err)
 }
 
 /// The scene names in `config/scenes/` (sorted).
 fn scene_names() -> PyResult<Vec<String>> {
-    let dir = config_dir()?.join("scenes");
+    let dir = config_dir(None)?.join("scenes");
     let rd = std::fs::read_dir(&dir).map_err(|e| err(format!("{}: {e}", dir.display())))?;
     let mut names: Vec<String> = rd
         .filter_map(|e| e.ok())
@@ -105,7 +89,7 @@ fn resolve_scene(name_or_path: &str) -> PyResult<PathBuf> {
             names.join(", ")
         )));
     }
-    Ok(config_dir()?
+    Ok(config_dir(None)?
         .join("scenes")
         .join(format!("{name_or_path}.toml")))
 }
@@ -122,7 +106,7 @@ fn task_name(k: TaskKind) -> &'static str {
 /// The scenes an episode can run (every scene in `config/scenes/` whose task is not an offline plan).
 #[pyfunction]
 fn scenarios() -> PyResult<Vec<String>> {
-    let dir = config_dir()?.join("scenes");
+    let dir = config_dir(None)?.join("scenes");
     let mut out = Vec::new();
     for n in scene_names()? {
         let s = sim_backend::world::Scene::load(&dir.join(format!("{n}.toml"))).map_err(err)?;
@@ -136,7 +120,7 @@ fn scenarios() -> PyResult<Vec<String>> {
 /// The config folder in use (see the module docs of `urcem`).
 #[pyfunction(name = "config_dir")]
 fn py_config_dir() -> PyResult<PathBuf> {
-    config_dir()
+    config_dir(None)
 }
 
 /// A scene: robot, obstacles, task, planner parameters and cost weights (a `config/scenes/*.toml`).
@@ -333,6 +317,27 @@ fn seconds_in(v: f64, name: &str, lo: f64, hi: f64) -> PyResult<f64> {
     }
 }
 
+/// An integer argument `name` that must be in `0..=max`. Integer arguments are taken from Python as `i128`, so
+/// `batch=-1` is this error, naming the argument (pyo3's conversion to an unsigned type raises `OverflowError`
+/// without its name).
+fn uint(v: i128, name: &str, max: u64) -> PyResult<u64> {
+    u64::try_from(v)
+        .ok()
+        .filter(|v| *v <= max)
+        .ok_or_else(|| err(format!("{name} = {v}: must be an integer from 0 to {max}")))
+}
+
+/// [`uint`] as a count or size.
+fn count(v: i128, name: &str) -> PyResult<usize> {
+    // usize is 64 bits on every target the module is built for.
+    uint(v, name, usize::MAX as u64).map(|v| v as usize)
+}
+
+/// [`count`] of an optional argument.
+fn count_opt(v: Option<i128>, name: &str) -> PyResult<Option<usize>> {
+    v.map(|v| count(v, name)).transpose()
+}
+
 fn method_of(m: Option<&str>) -> PyResult<Option<Method>> {
     m.map(|s| s.parse::<Method>().map_err(err)).transpose()
 }
@@ -349,6 +354,33 @@ fn pool(threads: usize) -> PyResult<rayon::ThreadPool> {
 
 // ---------------------------------------------------------------------------------------------------------------
 // World model
+
+/// Most memory one `WorldModel` rollout call may take, bytes: the arrays it returns and its working blocks. Beyond
+/// it a batch (or a long grid) is refused with an error instead of aborting the interpreter on allocation.
+const MAX_ROLLOUT_BYTES: u64 = 2 << 30;
+
+/// Checks a rollout of `b` rows (argument `name`) on `steps` grid points with `n_pairs` distances against the
+/// planner's batch limit ([`planner::optim::MAX_BATCH`]) and [`MAX_ROLLOUT_BYTES`].
+fn check_rollout_size(name: &str, b: usize, steps: usize, n_pairs: usize) -> PyResult<()> {
+    let max = planner::optim::MAX_BATCH;
+    if b > max {
+        return Err(err(format!(
+            "{name}: a batch of {b} rows; at most {max} per call (the planner's batch limit): split it"
+        )));
+    }
+    // Per row and step: the f64 outputs q (6), tcp (7), clearance (1), distances (n_pairs), and the f32 lanes of
+    // the working blocks (q, TCP pose, distances).
+    let per = (DOF + 7 + 1 + n_pairs) as u64 * 8 + (DOF + 7 + n_pairs) as u64 * 4;
+    let bytes = (b as u64).saturating_mul(steps as u64).saturating_mul(per);
+    if bytes > MAX_ROLLOUT_BYTES {
+        return Err(err(format!(
+            "{name}: {b} rows × {steps} steps would take {:.1} GiB; at most {} GiB per call: split the batch",
+            bytes as f64 / f64::from(1u32 << 30),
+            MAX_ROLLOUT_BYTES >> 30
+        )));
+    }
+    Ok(())
+}
 
 /// The results of one batched rollout.
 struct Rollout {
@@ -460,10 +492,10 @@ impl WorldModel {
     /// The world model of `scene` (a Scene, name or path), on the scene's grid (`steps`, `dt` override it).
     #[new]
     #[pyo3(signature = (scene, steps=None, dt=None))]
-    fn new(scene: &Bound<'_, PyAny>, steps: Option<usize>, dt: Option<f64>) -> PyResult<Self> {
+    fn new(scene: &Bound<'_, PyAny>, steps: Option<i128>, dt: Option<f64>) -> PyResult<Self> {
         let scene = scene_of(scene)?;
         let ov = Overrides {
-            steps,
+            steps: count_opt(steps, "steps")?,
             dt,
             batch: Some(LANES),
             iterations: Some(1),
@@ -512,7 +544,9 @@ impl WorldModel {
     /// Returns a dict of numpy arrays: `q` (B, steps, 6) joint positions, `tcp` (B, steps, 7) TCP position (m) and
     /// quaternion (w, x, y, z), `clearance` (B, steps) minimum signed distance over the pairs the planner includes
     /// (m, capped at the scene's margin), `distances` (B, steps, n_pairs), and `horizon` (s; longer than
-    /// steps·dt only when the start state needs it).
+    /// steps·dt only when the start state needs it). B is at most the planner's batch limit (1 048 576) and a
+    /// call takes at most 2 GiB (results and working blocks), else `UrcemError` naming `trajectories`: split the
+    /// batch.
     #[pyo3(signature = (q0, qd0, qdd0, trajectories, constrain=true))]
     fn rollout<'py>(
         &self,
@@ -533,9 +567,10 @@ impl WorldModel {
         if b == 0 {
             return Err(err("trajectories: the batch is empty"));
         }
+        let steps = self.planner.steps();
+        check_rollout_size("trajectories", b, steps, self.planner.world().n_pairs())?;
         let ro = tr.readonly();
         let free = ro.as_slice().map_err(err)?;
-        let steps = self.planner.steps();
         let window = Window::new(
             &start,
             self.planner.limits(),
@@ -566,7 +601,7 @@ impl WorldModel {
     }
 
     /// Rolls joint-position grids out directly: `q` (B, S, 6) rad (any S ≥ 1). Returns the dict of `rollout`
-    /// (`horizon` is NaN: the grid's timing is the caller's).
+    /// (`horizon` is NaN: the grid's timing is the caller's). B and the call's size are limited as in `rollout`.
     fn rollout_q<'py>(
         &self,
         py: Python<'py>,
@@ -579,6 +614,7 @@ impl WorldModel {
                 "q: expected shape (B ≥ 1, S ≥ 1, 6), got ({b}, {s}, 6)"
             )));
         }
+        check_rollout_size("q", b, s, self.planner.world().n_pairs())?;
         let ro = a.readonly();
         let v = ro.as_slice().map_err(err)?;
         let world = self.planner.world();
@@ -741,24 +777,25 @@ impl Planner {
     #[allow(clippy::too_many_arguments)]
     fn new(
         scene: &Bound<'_, PyAny>,
-        seed: u64,
+        seed: i128,
         method: Option<&str>,
-        batch: Option<usize>,
-        steps: Option<usize>,
-        iterations: Option<usize>,
+        batch: Option<i128>,
+        steps: Option<i128>,
+        iterations: Option<i128>,
         dt: Option<f64>,
-        threads: usize,
+        threads: i128,
     ) -> PyResult<Self> {
         let scene = scene_of(scene)?;
         let ov = Overrides {
-            seed: Some(seed),
+            seed: Some(uint(seed, "seed", u64::MAX)?),
             method: method_of(method)?,
-            batch,
-            steps,
-            iterations,
+            batch: count_opt(batch, "batch")?,
+            steps: count_opt(steps, "steps")?,
+            iterations: count_opt(iterations, "iterations")?,
             dt,
             ..Default::default()
         };
+        let threads = count(threads, "threads")?;
         let inner = planner::Planner::new(&scene.inner, &ov).map_err(err)?;
         Ok(Self {
             inner,
@@ -1000,18 +1037,22 @@ impl Episode {
     fn new(
         py: Python<'_>,
         scene: &Bound<'_, PyAny>,
-        seed: u64,
+        seed: i128,
         duration: Option<f64>,
         method: Option<&str>,
-        batch: Option<usize>,
-        steps: Option<usize>,
-        iterations: Option<usize>,
-        threads: usize,
+        batch: Option<i128>,
+        steps: Option<i128>,
+        iterations: Option<i128>,
+        threads: i128,
         planner: bool,
     ) -> PyResult<Self> {
+        let seed = uint(seed, "seed", u64::MAX)?;
+        let (batch, steps) = (count_opt(batch, "batch")?, count_opt(steps, "steps")?);
+        let iterations = count_opt(iterations, "iterations")?;
+        let threads = count(threads, "threads")?;
         let scene = scene_of(scene)?;
         let mut cfg =
-            episode::EpisodeConfig::demo(&scene.path, seed, &config_dir()?).map_err(err)?;
+            episode::EpisodeConfig::demo(&scene.path, seed, &config_dir(Some(&scene.path))?).map_err(err)?;
         if let Some(d) = duration {
             cfg.duration_s = d;
         }
@@ -1047,9 +1088,11 @@ impl Episode {
     }
 
     /// One servo period with a segment built from the latest JointState: the commanded velocity moves to
-    /// `qd` (6,) rad/s (clamped to the servo's v_max) within the servo's a_max, holds it for `hold` s, then brakes
-    /// to rest (a joint whose braking would cross its position limit brakes now). Later periods without a new
-    /// segment (`step_with_none`) keep following it.
+    /// `qd` (6,) rad/s within the servo's a_max, holds it for `hold` s, then brakes to rest (a joint whose braking
+    /// would cross its position limit brakes now). Later periods without a new segment (`step_with_none`) keep
+    /// following it. Each |qd[j]| must be within the servo's v_max of joint j (`limits()["v_max"]`), else
+    /// `UrcemError` naming the joint and its limit; the segment holds at most 0.9·v_max (the rest is the margin
+    /// the servo's checks need), so a command between 0.9 and 1 v_max is held at 0.9·v_max.
     #[pyo3(signature = (qd, hold=0.1))]
     fn step_velocity<'py>(
         &mut self,
@@ -1058,6 +1101,13 @@ impl Episode {
         hold: f64,
     ) -> PyResult<Bound<'py, PyDict>> {
         let v = vec6(qd, "qd")?;
+        let v_max = &self.limits.v_max;
+        if let Some(j) = (0..DOF).find(|&j| v[j].abs() > v_max[j]) {
+            return Err(err(format!(
+                "qd[{j}] = {} rad/s: joint {j} is limited to ±{} rad/s (the servo's v_max, limits()[\"v_max\"])",
+                v[j], v_max[j]
+            )));
+        }
         let hold = seconds_in(hold, "hold", 0.0, 10.0)?;
         self.seg_seq += 1;
         let seg: VelocitySegment = {

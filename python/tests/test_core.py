@@ -201,6 +201,32 @@ def test_velocity_commands_are_followed_by_the_servo():
             lambda: urcem.Episode("collision_avoidance", 1, planner=False).step_velocity(np.zeros(7)),
             "qd: expected shape (6)",
         ),
+        # Issue 28: a batch the interpreter cannot allocate is refused, naming the argument and the limit.
+        (
+            lambda: urcem.WorldModel("collision_avoidance").rollout(
+                np.zeros(6), np.zeros(6), np.zeros(6), np.zeros((2_000_000, 36))
+            ),
+            "trajectories: a batch of 2000000 rows; at most 1048576 per call",
+        ),
+        (
+            lambda: urcem.WorldModel("collision_avoidance").rollout_q(np.zeros((100_000, 63, 6))),
+            "q: 100000 rows × 63 steps would take",
+        ),
+        # Negative integers are UrcemError naming the argument, not OverflowError.
+        (lambda: urcem.Planner("collision_avoidance", batch=-1), "batch = -1: must be an integer from 0 to"),
+        (lambda: urcem.Planner("collision_avoidance", seed=-1), "seed = -1: must be an integer from 0 to"),
+        (lambda: urcem.Planner("collision_avoidance", seed=2**64), "seed = 18446744073709551616"),
+        (lambda: urcem.Planner("collision_avoidance", threads=-2), "threads = -2"),
+        (lambda: urcem.Planner("collision_avoidance", iterations=-1), "iterations = -1"),
+        (lambda: urcem.WorldModel("collision_avoidance", steps=-1), "steps = -1"),
+        (lambda: urcem.Episode("collision_avoidance", seed=-1), "seed = -1"),
+        (lambda: urcem.Episode("collision_avoidance", 1, batch=-1), "batch = -1"),
+        (lambda: urcem.Episode("collision_avoidance", 1, threads=-1), "threads = -1"),
+        # A velocity beyond the servo's limit is refused, naming the joint and the limit.
+        (
+            lambda: urcem.Episode("collision_avoidance", 1, planner=False).step_velocity(np.full(6, 100.0)),
+            "qd[0] = 100 rad/s: joint 0 is limited to ±",
+        ),
     ],
 )
 def test_bad_input_raises_a_clear_error(call, message):
@@ -208,6 +234,23 @@ def test_bad_input_raises_a_clear_error(call, message):
         call()
     assert message in str(e.value)
     assert isinstance(e.value, ValueError)
+
+
+def test_a_velocity_just_over_one_joints_limit_is_refused_and_the_limit_itself_accepted():
+    ep = urcem.Episode("collision_avoidance", 1, duration=3.0, planner=False, threads=1)
+    for _ in range(3):
+        ep.step_with_none()
+    v_max = ep.limits()["v_max"]
+    over = np.zeros(6)
+    over[3] = -v_max[3] * 1.001
+    with pytest.raises(urcem.UrcemError, match=r"qd\[3\] = .* rad/s: joint 3 is limited to ±"):
+        ep.step_velocity(over)
+    # Exactly the limit (what the velocity env sends for an action of ±1) is accepted.
+    ep.step_velocity(-v_max, hold=0.05)
+    for _ in range(50):
+        s = ep.step_with_none()
+    assert s["joint_state"]["servo_state"] == 2  # Following
+    assert ep.incidents() == (0, 0)
 
 
 def test_a_scene_object_of_the_wrong_type_raises_type_error():

@@ -76,9 +76,11 @@ class WorldModel:
     def rollout(
         self, q0: ArrayLike, qd0: ArrayLike, qdd0: ArrayLike, trajectories: ArrayLike, constrain: bool = True
     ) -> RolloutResult:
-        """Rolls out (B, 36) free parameters from the start state on the grid t_i = (i+1)·horizon/steps."""
+        """Rolls out (B, 36) free parameters from the start state on the grid t_i = (i+1)·horizon/steps.
+
+        B is at most 1048576 (the planner's batch limit) and a call at most 2 GiB of results, else UrcemError."""
     def rollout_q(self, q: ArrayLike) -> RolloutResult:
-        """Rolls out joint grids (B, S, 6) directly."""
+        """Rolls out joint grids (B, S, 6) directly (B and the size limited as in rollout)."""
 
 class PlanResult(TypedDict):
     q: F64
@@ -178,7 +180,8 @@ class Episode:
     ) -> None: ...
     def step(self) -> StepResult: ...
     def step_with_none(self) -> StepResult: ...
-    def step_velocity(self, qd: ArrayLike, hold: float = 0.1) -> StepResult: ...
+    def step_velocity(self, qd: ArrayLike, hold: float = 0.1) -> StepResult:
+        """Ramp to qd (6,) rad/s, hold it hold s, brake. |qd[j]| above limits()["v_max"][j] raises UrcemError."""
     def run(self) -> dict[str, Any]:
         """Steps until done; the summary (the keys of `urcem episode --json`)."""
     def summary(self) -> dict[str, Any]: ...
