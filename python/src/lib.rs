@@ -1052,7 +1052,8 @@ impl Episode {
         let threads = count(threads, "threads")?;
         let scene = scene_of(scene)?;
         let mut cfg =
-            episode::EpisodeConfig::demo(&scene.path, seed, &config_dir(Some(&scene.path))?).map_err(err)?;
+            episode::EpisodeConfig::demo(&scene.path, seed, &config_dir(Some(&scene.path))?)
+                .map_err(err)?;
         if let Some(d) = duration {
             cfg.duration_s = d;
         }

@@ -549,7 +549,8 @@ mod tests {
     }
 
     fn temp(tag: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("urcem-config-read-{tag}-{}", std::process::id()));
+        let d =
+            std::env::temp_dir().join(format!("urcem-config-read-{tag}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
         std::fs::create_dir_all(&d).unwrap();
         d
@@ -588,7 +589,10 @@ mod tests {
         assert_eq!(read(&at).unwrap(), edge);
         std::fs::write(&at, format!("{edge}\n")).unwrap();
         assert!(
-            read(&at).unwrap_err().to_string().contains("file is 1048577 bytes"),
+            read(&at)
+                .unwrap_err()
+                .to_string()
+                .contains("file is 1048577 bytes"),
             "one byte over"
         );
         let _ = std::fs::remove_dir_all(&dir);
@@ -624,7 +628,10 @@ mod tests {
                 .ends_with("file is more than 1048576 bytes; config files are limited to 1 MiB"),
             "{e}"
         );
-        assert!(written < 8 << 20, "the reader read {written} bytes: all of them");
+        assert!(
+            written < 8 << 20,
+            "the reader read {written} bytes: all of them"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -108,13 +108,15 @@ impl ProgressFile {
             what: "creating the state folder",
             source,
         })?;
-        let text =
-            shm_types::config_error::read_text(&scene.path, shm_types::config_error::MAX_CONFIG_BYTES)
-                .map_err(|source| ProgressError::Io {
-                    file: scene.path.clone(),
-                    what: "reading the scene for its hash",
-                    source,
-                })?;
+        let text = shm_types::config_error::read_text(
+            &scene.path,
+            shm_types::config_error::MAX_CONFIG_BYTES,
+        )
+        .map_err(|source| ProgressError::Io {
+            file: scene.path.clone(),
+            what: "reading the scene for its hash",
+            source,
+        })?;
         let mut h = Fnv::new();
         h.write(text.as_bytes());
         let scene_hash = format!("{:016x}", h.finish());

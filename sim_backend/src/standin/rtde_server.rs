@@ -562,7 +562,10 @@ impl RtdeServer {
                 Ok(Some(p)) => p,
                 Ok(None) => return Ok(()),
                 Err(WireError::UnknownType { .. }) => {
-                    limited!(self.log, warn!(%peer, "RTDE package of unknown type skipped"));
+                    limited!(
+                        self.log,
+                        warn!(%peer, "RTDE package of unknown type skipped")
+                    );
                     continue;
                 }
                 Err(e) => return Err(e.into()),
@@ -591,7 +594,10 @@ impl RtdeServer {
                     }
                     _ => false,
                 };
-                limited!(self.log, info!(%peer, requested = v, accepted, "RTDE protocol version"));
+                limited!(
+                    self.log,
+                    info!(%peer, requested = v, accepted, "RTDE protocol version")
+                );
                 // The reply is in the format of the version now in force.
                 ServerMessage::ProtocolVersionReply { accepted }.encode(st.version, reply)?;
             }
@@ -765,7 +771,10 @@ impl RtdeServer {
                 if !st.started && !st.warned_inputs_before_start {
                     // A controller applies input packages without a start (ur_rtde's RTDEIOInterface never sends
                     // one); only output packages wait for it.
-                    limited!(self.log, info!(%peer, "RTDE input data without a start: applied"));
+                    limited!(
+                        self.log,
+                        info!(%peer, "RTDE input data without a start: applied")
+                    );
                     st.warned_inputs_before_start = true;
                 }
                 drop(st);
@@ -830,7 +839,10 @@ fn output_loop(
                     value(*v, snap).encode(&mut buf);
                 }
                 if let Err(e) = wire::finish_package(&mut buf, start) {
-                    limited!(log, warn!(%peer, error = %e, "RTDE output recipe too large"));
+                    limited!(
+                        log,
+                        warn!(%peer, error = %e, "RTDE output recipe too large")
+                    );
                     buf.truncate(start);
                 }
             }
