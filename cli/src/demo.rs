@@ -89,27 +89,15 @@ pub struct Args {
     pub sim_fault_port: Option<u16>,
 }
 
-/// Finds `config/` of the repository (or an installation): `URCEM_CONFIG_DIR`, else upwards from the current
-/// folder and from the executable.
-pub fn config_dir() -> anyhow::Result<PathBuf> {
-    if let Ok(d) = std::env::var("URCEM_CONFIG_DIR") {
-        return Ok(PathBuf::from(d));
-    }
+/// Finds `config/` of the repository (or an installation) for `scene` (the scene file, when there is one):
+/// `URCEM_CONFIG_DIR`, else above the scene file, else upwards from the current folder and from the executable,
+/// else the clone this binary was built from ([`episode::config_dir`]).
+pub fn config_dir(scene: Option<&Path>) -> anyhow::Result<PathBuf> {
     let mut starts = vec![std::env::current_dir()?];
     if let Ok(exe) = std::env::current_exe() {
         starts.push(exe);
     }
-    for start in starts {
-        for dir in start.ancestors() {
-            let c = dir.join("config");
-            if c.join("scenes").is_dir() {
-                return Ok(c);
-            }
-        }
-    }
-    bail!(
-        "cannot find the config/ folder with scenes/ (run from the repository or set URCEM_CONFIG_DIR)"
-    )
+    Ok(episode::config_dir::find(scene, &starts)?)
 }
 
 pub fn scene_path(scenario: &str) -> anyhow::Result<PathBuf> {
@@ -123,7 +111,7 @@ pub fn scene_path(scenario: &str) -> anyhow::Result<PathBuf> {
             SCENARIOS.join(", ")
         );
     }
-    Ok(config_dir()?
+    Ok(config_dir(None)?
         .join("scenes")
         .join(format!("{scenario}.toml")))
 }

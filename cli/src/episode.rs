@@ -45,7 +45,7 @@ pub struct Args {
 /// The episode's configuration from the arguments: the demo's stack for the scene.
 pub fn config(args: &Args) -> anyhow::Result<EpisodeConfig> {
     let path = crate::demo::scene_path(&args.scene)?;
-    let mut cfg = EpisodeConfig::demo(&path, args.seed, &crate::demo::config_dir()?)
+    let mut cfg = EpisodeConfig::demo(&path, args.seed, &crate::demo::config_dir(Some(&path))?)
         .with_context(|| format!("setting up an episode of {}", path.display()))?;
     if let Some(d) = args.duration {
         anyhow::ensure!(

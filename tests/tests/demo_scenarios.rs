@@ -727,3 +727,43 @@ fn an_episode_agrees_with_the_live_demo_on_collision_avoidance() {
         );
     }
 }
+
+/// Issue 28: `urcem episode` of a scene file outside the clone, run outside it by a binary outside it (an
+/// installed one) and without `URCEM_CONFIG_DIR`, failed with "cannot find the config/ folder" though the scene
+/// was given. The config folder is now looked for above the scene file, then the working directory and the
+/// executable, then in the clone the binary was built from.
+#[test]
+fn an_episode_of_a_scene_file_outside_the_clone_finds_the_config_folder() {
+    let dir = std::env::temp_dir().join(format!("urcem-e2e-outside-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("bin")).unwrap();
+    // The binary outside the clone: a hard link keeps /proc/self/exe outside it (a symlink would resolve).
+    let exe = dir.join("bin/urcem");
+    if std::fs::hard_link(urcem(), &exe).is_err() {
+        std::fs::copy(urcem(), &exe).unwrap();
+    }
+    // The scene outside the clone, its URDF and tool found in the clone's assets/.
+    let text = std::fs::read_to_string(repo().join("config/scenes/collision_avoidance.toml"))
+        .unwrap()
+        .replace("urdf = \"../../assets/ur5e.urdf\"", "urdf = \"ur5e.urdf\"");
+    let scene = dir.join("my_scene.toml");
+    std::fs::write(&scene, text).unwrap();
+    let o = Command::new(&exe)
+        .arg("episode")
+        .arg(&scene)
+        .args(["--duration", "0.2", "--json"])
+        .current_dir(&dir)
+        .env_remove("URCEM_CONFIG_DIR")
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("running urcem episode");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !stderr.contains("cannot find the config/ folder"),
+        "{stderr}"
+    );
+    let v: Value = serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim())
+        .unwrap_or_else(|e| panic!("no JSON ({e}): {stderr}"));
+    assert_eq!(v["scenario"], "collision_avoidance", "{v}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
