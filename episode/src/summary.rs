@@ -20,7 +20,7 @@ pub struct GoalResult {
 /// (an [`EpisodeSummary`]), with one meaning each: declared once, so the two cannot drift. The verdict keys
 /// (goals, collisions, clearances, protective stops) come from the simulated world's truth in both: urcem-sim's
 /// `WorldTruth` in the demo, the controller's snapshot in an episode.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct RunSummary {
     /// Scenario (scene) name.
     pub scenario: String,
@@ -96,8 +96,9 @@ pub struct RunSummary {
     pub goals_after_restart: Option<usize>,
     /// Goals the planner had reached when it was restarted (its last status before the restart).
     pub goals_reached_before_restart: Option<u32>,
-    /// The goal index the restarted planner resumed at (its first status); equal to the goals reached before when
-    /// the progress survived the restart.
+    /// The goal the restarted planner resumed at (its first status), as a 0-based index into `goals` (as
+    /// `PlannerStatus.goal_index`): equal to the goals reached before when the progress survived the restart. The
+    /// table says the same ("resumed at goal index 2 (0-based: row 3 above)"; its goal rows count from 1).
     pub resumed_at_goal: Option<u32>,
     /// Times the planner brought the arm to rest because a tracked obstacle's mocap stream was lost.
     pub mocap_stops: usize,
@@ -273,6 +274,21 @@ impl RunSummary {
         );
     }
 
+    /// The summary table's planner-restart line (nothing without a restart): the goals reached before it and the
+    /// goal index it resumed at, 0-based as `resumed_at_goal` in the JSON (the goal rows above count from 1).
+    pub fn write_planner_restart(&self, s: &mut String) {
+        use std::fmt::Write as _;
+        if let (Some(before), Some(at)) = (self.goals_reached_before_restart, self.resumed_at_goal)
+        {
+            let _ = writeln!(
+                s,
+                "  planner restart        {before} goal(s) reached before; resumed at goal index {at} (0-based: \
+                 row {} above)",
+                at + 1
+            );
+        }
+    }
+
     /// The summary table's last line: SUCCESS, or FAILED with why.
     pub fn write_result(&self, s: &mut String) {
         use std::fmt::Write as _;
@@ -325,5 +341,26 @@ mod tests {
             s,
             "  goal     time (s)     at (s)\n  1            2.00       2.00\n  2      not reached           \n  3            4.50       6.50\n"
         );
+    }
+
+    #[test]
+    fn the_restart_line_says_the_goal_index_of_the_json_resumed_at_goal_2() {
+        // Issue 28: the table said "resumed at goal 3" where the JSON said `resumed_at_goal 2`.
+        let r = RunSummary {
+            goals_reached_before_restart: Some(2),
+            resumed_at_goal: Some(2),
+            ..RunSummary::default()
+        };
+        let mut s = String::new();
+        r.write_planner_restart(&mut s);
+        let json = serde_json::to_value(&r).unwrap();
+        assert_eq!(json["resumed_at_goal"], 2);
+        assert_eq!(
+            s,
+            "  planner restart        2 goal(s) reached before; resumed at goal index 2 (0-based: row 3 above)\n"
+        );
+        let mut none = String::new();
+        RunSummary::default().write_planner_restart(&mut none);
+        assert_eq!(none, "");
     }
 }

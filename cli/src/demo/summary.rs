@@ -173,13 +173,7 @@ impl DemoSummary {
             r.max_tracking_err_rad
         );
         r.write_mocap_lost(&mut s);
-        if let (Some(before), Some(at)) = (r.goals_reached_before_restart, r.resumed_at_goal) {
-            let _ = writeln!(
-                s,
-                "  planner restart        {before} goal(s) reached before, resumed at goal {}",
-                at + 1
-            );
-        }
+        r.write_planner_restart(&mut s);
         r.write_result(&mut s);
         s
     }
