@@ -9,8 +9,8 @@
 use crate::bernstein::{
     self, DOF, FREE_PER_JOINT, GridBasis, Limits, NC, NFREE, StartError, StartState, Window,
 };
-use crate::cem::{CemConfigError, Evaluator, MAX_CANDIDATES, MAX_TERMS};
-use crate::cost::{CostError, CostModel, WorldEvaluator};
+use crate::cem::{BlockCosts, CemConfigError, Evaluator, LANES, MAX_CANDIDATES, MAX_TERMS};
+use crate::cost::{CostError, CostModel, WorldBlock, WorldEvaluator};
 use crate::optim::{
     ConfigError, Distribution, Iteration, Method, Optimizer, OptimizerConfig, Sampler, shift_free,
     shift_matrix,
@@ -61,6 +61,13 @@ pub struct Plan {
     pub intrusion: Intrusion,
     /// The best trajectory is escape candidate `i` (the braking trajectory is 0), or not a candidate (`None`).
     pub best_candidate: Option<usize>,
+    /// The goal candidate (the joint-space line to the goal's inverse kinematics, added near a goal with
+    /// `[planner] precise`) is candidate `i` of this tick's samples (after the escape candidates; counted in
+    /// [`Plan::candidates`]), or was not added.
+    pub goal_candidate: Option<usize>,
+    /// The best trajectory's end was refined onto the goal's inverse kinematics (`[planner] precise`, see
+    /// [`Planner::tick`]): the plan is the refined trajectory, its cost and terms the refined one's.
+    pub refined: bool,
     /// The best trajectory was carried over from the previous plan (see [`crate::optim::PlanResult::best_kept`]).
     pub kept: bool,
     /// The start acceleration was reduced to keep the hull velocity within v_max (see [`Window::new`]).
@@ -110,6 +117,8 @@ pub struct Overrides {
     pub keep_best: Option<bool>,
     /// The optimizer (the scene's `[planner] method`), e.g. for a benchmark comparing methods on one scene.
     pub method: Option<Method>,
+    /// The goal candidate and the end refinement near a goal (the scene's `[planner] precise`).
+    pub precise: Option<bool>,
 }
 
 /// Why a planner cannot be built or cannot plan.
@@ -153,6 +162,59 @@ const AHEAD_REACH: [f64; 6] = [0.005, 0.01, 0.02, 0.05, 0.12, 0.3];
 const _: () = assert!(ESCAPE_REACH.len() < MAX_CANDIDATES);
 const _: () = assert!(AHEAD_REACH.len() < MAX_CANDIDATES);
 const _: () = assert!(2 * DOF < sim_backend::world::LANES);
+
+/// Within this distance of the goal position (m) the precise-goal machinery acts (`[planner] precise`): the goal
+/// candidate when the start's TCP is this near, the end refinement when the best plan's end is. Far from a goal the
+/// thesis' CEM plans alone (the joint-space line is no path past obstacles, and the golden CEM hashes, whose
+/// scenes start far from their goals, stay as recorded); the last centimetres are where sampling dithers: with
+/// Σ's floor (σ ≈ 3 cm at the TCP) the best of 1000 draws ends ~0.5–1 cm from the goal, tick after tick.
+pub const PRECISE_RADIUS: f64 = 0.05;
+/// How the end refinement spreads the end's correction Δ over the free coefficients c_3..c_7 (fractions of Δ; the
+/// end position moves by all of it): the end alone, a linear ramp, a late quadratic one.
+const REFINE_SHAPES: [[f64; FREE_PER_JOINT - 1]; 4] = [
+    [0.0; 5],
+    [1.0; 5],
+    [1.0 / 6.0, 2.0 / 6.0, 3.0 / 6.0, 4.0 / 6.0, 5.0 / 6.0],
+    [1.0 / 36.0, 4.0 / 36.0, 9.0 / 36.0, 16.0 / 36.0, 25.0 / 36.0],
+];
+/// Fractions of the end's correction the refinement tries (the whole of it, or half when the whole costs more,
+/// e.g. an obstacle near the goal).
+const REFINE_STEPS: [f64; 2] = [1.0, 0.5];
+const _: () = assert!(1 + REFINE_SHAPES.len() * REFINE_STEPS.len() <= LANES);
+/// Goal candidates per tick: the fastest move onto the goal and the joint-space line to it.
+const GOAL_CANDIDATES: usize = 2;
+
+/// Buffers of the precise-goal machinery: the goal pose, and one block for evaluating the refined ends.
+#[derive(Debug, Clone)]
+struct Precise {
+    /// The reach goal (position m, unit quaternion); `None` for push tasks.
+    goal: Option<(glam::DVec3, glam::DQuat)>,
+    block: WorldBlock,
+    costs: BlockCosts,
+    variants: [[f64; NFREE]; LANES],
+}
+
+/// The best trajectory of a tick (free parameters, cost, terms, clearance), as the optimizer found it or refined.
+#[derive(Debug, Clone, Copy)]
+struct Best {
+    x: [f64; NFREE],
+    cost: f64,
+    terms: [f64; MAX_TERMS],
+    min_clearance: f64,
+}
+
+/// Free parameters of the straight joint-space line from `q0` to `qg` (control points evenly spaced, the end at
+/// `qg`), before constraining.
+fn joint_line(q0: &[f64; DOF], qg: &[f64; DOF]) -> [f64; NFREE] {
+    let mut x = [0.0; NFREE];
+    for j in 0..DOF {
+        for k in 0..FREE_PER_JOINT {
+            let f = (k + 1) as f64 / FREE_PER_JOINT as f64;
+            x[j * FREE_PER_JOINT + k] = q0[j] + f * (qg[j] - q0[j]);
+        }
+    }
+    x
+}
 
 /// Buffers of the escape candidates: a one-step rollout of the start state and its joint perturbations, and a
 /// rollout of the previous plan on this tick's grid with its joint perturbations at every grid point.
@@ -225,6 +287,8 @@ pub struct Planner {
     /// Offline task: the scene's start joints (the inverse kinematics' seed) and the goal's joint positions nearest
     /// them, the end of a cold start's initial mean (see [`Planner::offline_mean`]).
     offline: Option<OfflineGoal>,
+    /// The goal candidate and the end refinement (`[planner] precise`); `None` when off.
+    precise: Option<Box<Precise>>,
 }
 
 /// The joint-space goal of an offline plan.
@@ -244,10 +308,7 @@ fn goal_joints(
     orientation: glam::DQuat,
 ) -> Option<[f64; DOF]> {
     let robot = world.robot();
-    let fk = |q: &[f64; DOF]| {
-        let k = robot.fk(q);
-        (k.tcp_position, k.tcp_orientation)
-    };
+    let fk = |q: &[f64; DOF]| robot.tcp_pose(q);
     let q =
         sim_backend::world::ik::inverse_kinematics(&fk, (position, orientation.normalize()), seed)?;
     (0..DOF)
@@ -340,7 +401,19 @@ impl Planner {
                 .and_then(|g| goal_joints(&world, &limits, &seed, g.position, g.orientation));
             OfflineGoal { seed, q }
         });
+        let goal = (scene.task.kind != TaskKind::Push)
+            .then(|| scene.task.goals.first())
+            .flatten()
+            .map(|g| (g.position, g.orientation.normalize()));
         let opt = Optimizer::new(&cfg, steps, WorldEvaluator { world, model })?;
+        let precise = ov.precise.unwrap_or(p.precise).then(|| {
+            Box::new(Precise {
+                goal,
+                block: opt.evaluator().new_block(steps),
+                costs: BlockCosts::default(),
+                variants: [[0.0; NFREE]; LANES],
+            })
+        });
         let plan = Plan {
             t0_ns: 0,
             dt,
@@ -354,6 +427,8 @@ impl Planner {
             candidates: 0,
             intrusion: Intrusion::None,
             best_candidate: None,
+            goal_candidate: None,
+            refined: false,
             kept: false,
             accel_adjusted: false,
             tick: 0,
@@ -370,6 +445,7 @@ impl Planner {
             escape,
             self_probe,
             offline,
+            precise,
         })
     }
 
@@ -381,14 +457,101 @@ impl Planner {
     /// `None` for other tasks or when the goal has no inverse kinematics solution within the limits.
     fn offline_mean(&self, q0: &[f64; DOF]) -> Option<[f64; NFREE]> {
         let qg = self.offline.as_ref()?.q?;
-        let mut mean = [0.0; NFREE];
+        Some(joint_line(q0, &qg))
+    }
+
+    /// The goal's joint positions nearest `seed` within the limits, if precise goals are on, the task has a goal
+    /// pose and the TCP at `near` is within [`PRECISE_RADIUS`] of it.
+    fn precise_goal_joints(&self, near: &[f64; DOF], seed: &[f64; DOF]) -> Option<[f64; DOF]> {
+        let (gp, gq) = self.precise.as_ref()?.goal?;
+        let world = &self.opt.evaluator().world;
+        let (tcp, _) = world.robot().tcp_pose(near);
+        if tcp.distance(gp) > PRECISE_RADIUS {
+            return None;
+        }
+        goal_joints(world, &self.limits, seed, gp, gq)
+    }
+
+    /// The goal candidate of a tick from `q0` (the previous plan ending at `prev_end`): the joint-space line to the
+    /// goal's inverse kinematics solution nearest the previous plan's end (else the start), when the start's TCP is
+    /// within [`PRECISE_RADIUS`] of the goal. Constrained like every sample by the optimizer, so it keeps the limits
+    /// for every t, and the cost (collision term included) weighs it against the draws.
+    fn goal_candidate(
+        &self,
+        q0: &[f64; DOF],
+        prev_end: Option<&[f64; DOF]>,
+    ) -> Option<[[f64; NFREE]; GOAL_CANDIDATES]> {
+        let qg = self.precise_goal_joints(q0, prev_end.unwrap_or(q0))?;
+        let mut fast = [0.0; NFREE];
         for j in 0..DOF {
-            for k in 0..FREE_PER_JOINT {
-                let f = (k + 1) as f64 / FREE_PER_JOINT as f64;
-                mean[j * FREE_PER_JOINT + k] = q0[j] + f * (qg[j] - q0[j]);
+            fast[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT].fill(qg[j]);
+        }
+        Some([fast, joint_line(q0, &qg)])
+    }
+
+    /// The end refinement: the best trajectory with its end moved onto the goal's inverse kinematics solution
+    /// nearest it (the damped least-squares solution of [`sim_backend::world::ik`] from the best end), the
+    /// correction spread over the free coefficients in [`REFINE_SHAPES`] and taken whole or in part
+    /// ([`REFINE_STEPS`]), each constrained to the limits; all rolled out in one block with the best itself and
+    /// scored by the cost model, and the cheapest replaces the best only if it costs less. `true` when it did.
+    /// Acts when the best ends within [`PRECISE_RADIUS`] of the goal.
+    fn refine(&mut self, window: &Window, best: &mut Best) -> bool {
+        let end: [f64; DOF] =
+            std::array::from_fn(|j| best.x[j * FREE_PER_JOINT + FREE_PER_JOINT - 1]);
+        let Some(qg) = self.precise_goal_joints(&end, &end) else {
+            return false;
+        };
+        let Some(pr) = self.precise.as_deref_mut() else {
+            return false;
+        };
+        pr.variants[0] = best.x;
+        let mut n = 1;
+        for shape in &REFINE_SHAPES {
+            for step in REFINE_STEPS {
+                let v = &mut pr.variants[n];
+                *v = best.x;
+                for j in 0..DOF {
+                    let d = step * (qg[j] - end[j]);
+                    let f = &mut v[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT];
+                    for (x, s) in f.iter_mut().zip(shape) {
+                        *x += s * d;
+                    }
+                    f[FREE_PER_JOINT - 1] += d;
+                }
+                window.constrain(v);
+                n += 1;
             }
         }
-        Some(mean)
+        let ev = self.opt.evaluator();
+        let dt = window.horizon / self.steps as f64;
+        for lane in 0..LANES {
+            let x = &pr.variants[lane.min(n - 1)];
+            for j in 0..DOF {
+                let c = window.coefficients(j, x);
+                for k in 0..self.steps {
+                    let (q, _, _) = bernstein::eval(&c, window.horizon, (k + 1) as f64 * dt);
+                    ev.q_mut(&mut pr.block, k, j)[lane] = q as f32;
+                }
+            }
+        }
+        ev.evaluate(&mut pr.block, n, &mut pr.costs);
+        let c = &pr.costs;
+        let mut pick = 0;
+        for i in 1..n {
+            if c.cost[i] < c.cost[pick] {
+                pick = i;
+            }
+        }
+        if pick == 0 {
+            return false;
+        }
+        *best = Best {
+            x: pr.variants[pick],
+            cost: c.cost[pick],
+            terms: c.terms[pick],
+            min_clearance: c.min_clearance[pick],
+        };
+        true
     }
 
     /// Escape candidates for a plan from `window` starting at `q0`, `elapsed` s after the previous plan. Hands them
@@ -531,7 +694,16 @@ impl Planner {
             .last_t_ns
             .and_then(|t| state.t_ns.checked_sub(t))
             .map(|ns| ns as f64 * 1e-9);
-        let (n, intrusion) = self.escape_candidates(&window, &state.q, elapsed);
+        let (mut n, intrusion) = self.escape_candidates(&window, &state.q, elapsed);
+        // Near the goal and clear of every padding: the goal candidate (while escaping, the escapes decide).
+        let mut goal_candidate = None;
+        if n == 0 && intrusion == Intrusion::None {
+            let prev_end = self.last_t_ns.map(|_| self.plan.q[self.steps]);
+            if let Some(c) = self.goal_candidate(&state.q, prev_end.as_ref()) {
+                n = self.opt.set_candidates(&c);
+                goal_candidate = (n > 0).then_some(0);
+            }
+        }
         if self.last_t_ns.is_none()
             && let Some(mean) = self.offline_mean(&state.q)
         {
@@ -540,13 +712,25 @@ impl Planner {
                 .expect("the offline mean is finite: from a finite state and goal");
         }
         let r = self.opt.plan_observed(&window, elapsed, self.tick, observe);
+        let mut best = Best {
+            x: r.best,
+            cost: r.cost,
+            terms: r.terms,
+            min_clearance: r.min_clearance,
+        };
+        let (best_sample, best_kept) = (r.best_sample, r.best_kept);
+        self.plan.cost_per_iteration.clear();
+        self.plan
+            .cost_per_iteration
+            .extend_from_slice(&r.cost_per_iteration);
+        let refined = intrusion == Intrusion::None && self.refine(&window, &mut best);
         if let Some(probe) = self.escape.as_deref_mut() {
-            probe.prev = Some((window, r.best));
+            probe.prev = Some((window, best.x));
         }
         let dt = window.horizon / self.steps as f64;
         let plan = &mut self.plan;
         for j in 0..DOF {
-            plan.coefficients[j] = window.coefficients(j, &r.best);
+            plan.coefficients[j] = window.coefficients(j, &best.x);
         }
         for k in 0..=self.steps {
             let t = k as f64 * dt;
@@ -562,16 +746,15 @@ impl Planner {
         plan.qd[self.steps] = [0.0; DOF];
         plan.t0_ns = state.t_ns;
         plan.dt = dt;
-        plan.cost = r.cost;
-        plan.terms = r.terms;
-        plan.min_clearance = r.min_clearance;
+        plan.cost = best.cost;
+        plan.terms = best.terms;
+        plan.min_clearance = best.min_clearance;
         plan.candidates = n;
         plan.intrusion = intrusion;
-        plan.best_candidate = (r.best_sample < n).then_some(r.best_sample);
-        plan.kept = r.best_kept;
-        plan.cost_per_iteration.clear();
-        plan.cost_per_iteration
-            .extend_from_slice(&r.cost_per_iteration);
+        plan.best_candidate = (best_sample < n).then_some(best_sample);
+        plan.goal_candidate = goal_candidate;
+        plan.refined = refined;
+        plan.kept = best_kept;
         plan.accel_adjusted = window.accel_adjusted;
         plan.tick = self.tick;
         self.tick += 1;
@@ -616,6 +799,11 @@ impl Planner {
             .evaluator_mut()
             .model
             .set_goal(position, orientation);
+        if let Some(pr) = self.precise.as_deref_mut()
+            && pr.goal.is_some()
+        {
+            pr.goal = Some((glam::DVec3::from_array(position), orientation.normalize()));
+        }
         if let Some(o) = self.offline {
             let q = goal_joints(
                 &self.opt.evaluator().world,
@@ -686,4 +874,141 @@ impl Planner {
 fn g_max(g: &[f64; DOF]) -> Option<f64> {
     let m = g.iter().fold(0.0f64, |m, x| m.max(x.abs()));
     (m > 0.0 && g.iter().all(|x| x.is_finite())).then_some(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim_backend::world::Scene;
+
+    fn scene(name: &str) -> Scene {
+        let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../config/scenes")
+            .join(format!("{name}.toml"));
+        Scene::load(&p).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// collision_avoidance's planner with its goal 0 set, and a state at rest whose TCP is ~1 cm from that goal.
+    fn near_goal(precise: bool, threads: usize) -> (Planner, PlanState, usize) {
+        let s = scene("collision_avoidance");
+        let ov = Overrides {
+            precise: Some(precise),
+            ..Default::default()
+        };
+        let mut p = Planner::new(&s, &ov).unwrap();
+        let g = &s.task.goals[0];
+        p.set_goal(g.position.to_array(), g.orientation);
+        let mut seed = [0.0; DOF];
+        seed.copy_from_slice(&s.start_q);
+        let qg = goal_joints(p.world(), p.limits(), &seed, g.position, g.orientation).unwrap();
+        let mut state = PlanState::default();
+        state.q = qg;
+        state.q[0] += 0.012;
+        state.q[2] -= 0.008;
+        (p, state, threads)
+    }
+
+    fn tcp_error(p: &Planner, q: &[f64; DOF], s: &Scene) -> (f64, f64) {
+        let (tp, tq) = p.world().robot().tcp_pose(q);
+        let g = &s.task.goals[0];
+        let dot = tq.normalize().dot(g.orientation.normalize()).abs().min(1.0);
+        ((tp - g.position).length(), 2.0 * dot.acos())
+    }
+
+    fn plan_end(precise: bool, threads: usize) -> (Plan, Plan) {
+        let (mut p, state, threads) = near_goal(precise, threads);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let first = p.tick(&state).unwrap().clone();
+            let mut next = state;
+            next.q = first.q[1];
+            next.qd = first.qd[1];
+            next.t_ns += (first.dt * 1e9) as u64;
+            // the state one grid step in: not at rest, the acceleration from the plan
+            let h = first.dt * (first.q.len() - 1) as f64;
+            for j in 0..DOF {
+                let (q, qd, qdd) = bernstein::eval(&first.coefficients[j], h, first.dt);
+                next.q[j] = q;
+                next.qd[j] = qd;
+                next.qdd[j] = qdd;
+            }
+            let second = p.tick(&next).unwrap().clone();
+            (first, second)
+        })
+    }
+
+    #[test]
+    fn near_a_goal_the_plan_ends_on_the_goal_within_the_limits() {
+        let s = scene("collision_avoidance");
+        let (p, _, _) = near_goal(true, 1);
+        let (off, _) = plan_end(false, 1);
+        let (first, second) = plan_end(true, 1);
+        for (name, plan) in [("first", &first), ("second", &second)] {
+            assert!(
+                plan.refined || plan.goal_candidate.is_some() && plan.best_candidate.is_some(),
+                "{name}: neither refined nor the goal candidate"
+            );
+            let (pe, re) = tcp_error(&p, plan.q.last().unwrap(), &s);
+            assert!(
+                pe < 1e-4 && re < 1e-3,
+                "{name}: ends {pe} m, {re} rad from the goal"
+            );
+            // limits for all t: the hull of every joint's coefficients
+            let lim = p.limits();
+            let h = plan.dt * (plan.q.len() - 1) as f64;
+            for j in 0..DOF {
+                let c = &plan.coefficients[j];
+                for i in 0..NC {
+                    assert!((lim.q_min[j]..=lim.q_max[j]).contains(&c[i]));
+                }
+                for i in 0..NC - 1 {
+                    let v = (c[i + 1] - c[i]) * bernstein::ORDER as f64 / h;
+                    assert!(
+                        v.abs() <= lim.v_max[j] * (1.0 + 1e-9),
+                        "joint {j}: hull velocity {v}"
+                    );
+                }
+                for i in 0..NC - 2 {
+                    let a = (c[i + 2] - 2.0 * c[i + 1] + c[i]) * 90.0 / (h * h);
+                    assert!(
+                        a.abs() <= lim.a_max[j] * (1.0 + 1e-9),
+                        "joint {j}: hull acceleration {a}"
+                    );
+                }
+            }
+        }
+        // The thesis' CEM alone ends off the goal (what the refinement is for).
+        let (pe, _) = tcp_error(&p, off.q.last().unwrap(), &s);
+        assert!(
+            pe > 1e-3,
+            "without precise goals the plan ends {pe} m from the goal"
+        );
+        assert!(!off.refined && off.goal_candidate.is_none());
+    }
+
+    #[test]
+    fn precise_plans_are_the_same_for_any_thread_count() {
+        let (a1, a2) = plan_end(true, 1);
+        let (b1, b2) = plan_end(true, 3);
+        for (a, b) in [(&a1, &b1), (&a2, &b2)] {
+            assert_eq!(a.coefficients, b.coefficients);
+            assert_eq!(a.cost.to_bits(), b.cost.to_bits());
+            assert_eq!(a.refined, b.refined);
+        }
+    }
+
+    #[test]
+    fn far_from_the_goal_nothing_is_added() {
+        let s = scene("collision_avoidance");
+        let mut p = Planner::new(&s, &Overrides::default()).unwrap();
+        let mut state = PlanState::default();
+        state.q.copy_from_slice(&s.start_q);
+        let plan = p.tick(&state).unwrap();
+        assert!(!plan.refined);
+        assert_eq!(plan.goal_candidate, None);
+        assert_eq!(plan.candidates, 0);
+    }
 }

@@ -156,6 +156,10 @@ fn cem_plans_on_the_shipped_scenes_are_bit_identical_to_the_recorded_ones() {
     // shipped start pose has a self pair inside self_safety_distance. And again for the scenes' wrist_1–wrist_3
     // exclusion (their meshes never come within self_safety_distance: sim_backend/tests/self_exclusions.rs), the
     // offline plan's initial mean (the joint-space line to the goal's inverse kinematics) and offline_wall's dt.
+    // offline_wall's again for the precise goals' end refinement (`[planner] precise`, issue 23): its one plan ends
+    // within the refinement's radius of the goal, and the refined end onto the goal's inverse kinematics costs
+    // less. The other three are unchanged: collision_avoidance and push start far from their goals, and the
+    // reaction case escapes from inside the padding, where the precise goals stay out.
     let none = |_: &mut Planner, _: &PlanState| {};
     let ca = scene_hash("collision_avoidance", 12, &none);
     let push = scene_hash("push", 6, &none);
@@ -177,7 +181,7 @@ fn cem_plans_on_the_shipped_scenes_are_bit_identical_to_the_recorded_ones() {
             0x9291_0ae4_08b6_1cd7,
             0x51e5_f734_0222_19af,
             0x93fc_dde8_8f20_0ed4,
-            0xd4b4_6137_01f3_4f9a
+            0xbf63_fdb6_aa76_631f
         ],
         "recorded {got:#018x?}"
     );

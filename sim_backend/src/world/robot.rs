@@ -1015,6 +1015,31 @@ impl Robot {
         }
     }
 
+    /// The TCP pose (position m, unit quaternion) for joint positions `q` (rad; missing entries are 0): the
+    /// [`Robot::fk`] TCP without its allocations, for per-tick inverse kinematics.
+    pub fn tcp_pose(&self, q: &[f64]) -> (DVec3, DQuat) {
+        let mut t = self.root;
+        for (j, jq) in self
+            .joints
+            .iter()
+            .zip(q.iter().copied().chain(std::iter::repeat(0.0)))
+        {
+            let m = match j.kind {
+                JointKind::Revolute => Iso {
+                    rot: DMat3::from_rotation_z(jq),
+                    pos: DVec3::ZERO,
+                },
+                JointKind::Prismatic => Iso {
+                    rot: DMat3::IDENTITY,
+                    pos: DVec3::new(0.0, 0.0, jq),
+                },
+            };
+            t = t.mul(&j.origin).mul(&m);
+        }
+        let tcp = t.mul(&self.tcp);
+        (tcp.pos, tcp.quat())
+    }
+
     /// World pose of a named link for joint positions `q`.
     pub fn link_pose(&self, q: &[f64], link: &str) -> Option<Iso> {
         let i = self.link_names.iter().position(|n| n == link)?;

@@ -323,6 +323,12 @@ pub struct PlannerParams {
     /// a local minimum on the way to a goal: off by default, on for holding tasks such as the reaction scene).
     #[serde(default)]
     pub keep_best: bool,
+    /// Precise goals: near a reach goal (the TCP within a few centimetres), the MPC planner adds the joint-space
+    /// line to the goal's inverse kinematics to its samples and refines the best plan's end onto the goal's inverse
+    /// kinematics (each kept only when the cost, collision term included, is lower), so goals are reached to 1 mm
+    /// and 0.02 rad instead of dithering around them. Off: the thesis' CEM alone.
+    #[serde(default = "default_true")]
+    pub precise: bool,
     /// The optimizer: `cem` (the thesis', default), `icem` or `mppi` (see [`Method`]).
     #[serde(default)]
     pub method: Method,
