@@ -5,7 +5,6 @@
 
 use anyhow::Context;
 use episode::{Episode, EpisodeConfig, EpisodeSummary};
-use shm_types::ServoState;
 use sim_backend::world::TaskKind;
 
 /// Arguments of `urcem episode`.
@@ -83,7 +82,7 @@ pub struct Outcome {
 /// Runs the episode of `cfg` to its end. An offline task (`offline_wall`) is planned once from the arm's first
 /// state as the demo plans it (the scene's offline parameters, the episode's overrides and seed), then executed open
 /// loop: the whole plan as one segment, the episode judging the arm's true motion.
-pub fn run_config(mut cfg: EpisodeConfig) -> anyhow::Result<Outcome> {
+pub fn run_config(cfg: EpisodeConfig) -> anyhow::Result<Outcome> {
     if cfg.scene.task.kind != TaskKind::Offline {
         let mut ep = Episode::new(cfg)?;
         let summary = ep.run();
@@ -93,59 +92,12 @@ pub fn run_config(mut cfg: EpisodeConfig) -> anyhow::Result<Outcome> {
             cost: ep.best_cost_trace().to_vec(),
         });
     }
-    cfg.planner = false;
-    let scene = cfg.scene.clone();
-    let mut overrides = cfg.node.overrides;
-    overrides.seed = overrides.seed.or(Some(cfg.seed));
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(cfg.threads)
-        .build()
-        .context("starting the planner's threads")?;
-    let mut planner = planner::Planner::new(&scene, &overrides)?;
-    if let Some(g) = scene.task.goals.first() {
-        planner.set_goal(g.position.to_array(), g.orientation);
-    }
-    let mut ep = Episode::new(cfg)?;
-    // The servo is ready once it has a valid robot state and no segment: plan from there.
-    let mut step = ep.step_with(None);
-    while !step.done && step.joint_state.servo_state != ServoState::Ready as u32 {
-        step = ep.step_with(None);
-    }
-    let js = step.joint_state;
-    let state = planner::PlanState {
-        q: js.q,
-        qd: [0.0; 6],
-        qdd: [0.0; 6],
-        t_ns: js.header.stamp_ns,
-    };
-    let t0 = std::time::Instant::now();
-    let plan = pool.install(|| planner.tick(&state).cloned())?;
-    let plan_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let horizon = plan.dt * planner.steps() as f64;
-    // Planning takes no simulated time: the segment starts at the servo's next tick.
-    let period_ns = ep.servo_period_ns();
-    let mut seg = planner::node::segment_from_coefficients(
-        &plan.coefficients,
-        horizon,
-        js.header.stamp_ns + period_ns,
-        shm_types::MAX_SEGMENT_STEPS,
-    );
-    seg.planned_from = js.header.seq;
-    seg.planned_from_stamp_ns = js.header.stamp_ns;
-    seg.cost = plan.cost;
-    seg.header.stamp_ns = js.header.stamp_ns;
-    let mut step = ep.step_with(Some(&seg));
-    while !step.done {
-        step = ep.step_with(None);
-    }
-    let mut summary = ep.summary();
-    summary.run.planner_tick_p50_ms = plan_ms;
-    summary.run.planner_tick_p99_ms = plan_ms;
-    summary.run.planner_ticks = 1;
+    let run = episode::offline::run_offline(cfg)?;
     Ok(Outcome {
-        summary,
-        tick_ms: vec![plan_ms],
-        cost: plan
+        summary: run.summary,
+        tick_ms: vec![run.plan_ms],
+        cost: run
+            .plan
             .cost_per_iteration
             .iter()
             .enumerate()

@@ -19,6 +19,7 @@
 //! tolerances, clearance, collisions and protective stops (with their cause) come from the controller's own
 //! contact check ([`sim_backend::standin::model::ArmModel::clearance`]), not from the planner.
 
+pub mod offline;
 pub mod scenario;
 pub mod stack;
 pub mod stats;

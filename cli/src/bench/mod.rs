@@ -6,6 +6,7 @@ mod faults;
 mod ipc;
 mod mocap;
 mod planner;
+mod precision;
 mod reaction;
 mod reaction_truth;
 mod servo;
@@ -36,6 +37,9 @@ enum Which {
     Compare(compare::Args),
     /// The fault-injection suite against urcem-sim: detection, stopping time and distance, resumption on ack.
     Faults(faults::Args),
+    /// Goal precision per scene and seed: the truth's final pose error at tight tolerances, time to goal against
+    /// the old tolerances.
+    Precision(precision::Args),
 }
 
 pub fn run(args: Args) -> anyhow::Result<u8> {
@@ -48,5 +52,6 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         Which::Episode(a) => episode::run(a),
         Which::Compare(a) => compare::run(a),
         Which::Faults(a) => faults::run(a),
+        Which::Precision(a) => precision::run(a),
     }
 }
