@@ -10,7 +10,7 @@ use crate::bernstein::{
     self, DOF, FREE_PER_JOINT, GridBasis, Limits, NC, NFREE, StartError, StartState, Window,
 };
 use crate::cem::{BlockCosts, CemConfigError, Evaluator, LANES, MAX_CANDIDATES, MAX_TERMS};
-use crate::cost::{CostError, CostModel, WorldBlock, WorldEvaluator};
+use crate::cost::{CostError, CostModel, Term, WorldBlock, WorldEvaluator};
 use crate::optim::{
     ConfigError, Distribution, Iteration, Method, Optimizer, OptimizerConfig, Sampler, shift_free,
     shift_matrix,
@@ -181,8 +181,21 @@ const REFINE_SHAPES: [[f64; FREE_PER_JOINT - 1]; 4] = [
 /// e.g. an obstacle near the goal).
 const REFINE_STEPS: [f64; 2] = [1.0, 0.5];
 const _: () = assert!(1 + REFINE_SHAPES.len() * REFINE_STEPS.len() <= LANES);
-/// Goal candidates per tick: the fastest move onto the goal and the joint-space line to it.
-const GOAL_CANDIDATES: usize = 2;
+/// Goal candidates per tick: the fastest move onto the goal and the joint-space line to it, and the fastest move
+/// onto the goal position at the other [`PRECISE_ORIENTATIONS`].
+const GOAL_CANDIDATES: usize = 1 + PRECISE_ORIENTATIONS.len();
+/// Most end refinements of an offline plan (each from the previous one's end).
+const OFFLINE_REFINE_ROUNDS: usize = 6;
+/// Orientations of the precise targets, from the goal's (0) to the TCP's at the plan's end (1): slerp fractions.
+const PRECISE_ORIENTATIONS: [f64; 3] = [0.0, 0.5, 1.0];
+/// Refinement variants towards the targets other than the goal pose: the linear ramp and the whole tail, whole.
+const REFINE_OTHER: [usize; 2] = [1, 2];
+const _: () = assert!(GOAL_CANDIDATES <= MAX_CANDIDATES);
+const _: () = assert!(
+    1 + REFINE_SHAPES.len() * REFINE_STEPS.len()
+        + (PRECISE_ORIENTATIONS.len() - 1) * REFINE_OTHER.len()
+        <= LANES
+);
 
 /// Buffers of the precise-goal machinery: the goal pose, and one block for evaluating the refined ends.
 #[derive(Debug, Clone)]
@@ -460,16 +473,28 @@ impl Planner {
         Some(joint_line(q0, &qg))
     }
 
-    /// The goal's joint positions nearest `seed` within the limits, if precise goals are on, the task has a goal
-    /// pose and the TCP at `near` is within [`PRECISE_RADIUS`] of it.
-    fn precise_goal_joints(&self, near: &[f64; DOF], seed: &[f64; DOF]) -> Option<[f64; DOF]> {
+    /// The joint positions nearest `seed` (within the limits) of the goal position at [`PRECISE_ORIENTATIONS`]
+    /// orientations, from the goal's to the one the TCP has at `near` (first entry: the goal pose), if precise
+    /// goals are on, the task has a goal pose and the TCP at `near` is within [`PRECISE_RADIUS`] of it. The goal's
+    /// own orientation may be unreachable at the safety distance from where the arm is (collision_avoidance's goal
+    /// 1: see ARCHITECTURE), while its position at the arm's orientation is not: a tolerance wider than 0.02 rad
+    /// is then met on position.
+    fn precise_targets(
+        &self,
+        near: &[f64; DOF],
+        seed: &[f64; DOF],
+    ) -> Option<[Option<[f64; DOF]>; PRECISE_ORIENTATIONS.len()]> {
         let (gp, gq) = self.precise.as_ref()?.goal?;
         let world = &self.opt.evaluator().world;
-        let (tcp, _) = world.robot().tcp_pose(near);
+        let (tcp, tq) = world.robot().tcp_pose(near);
         if tcp.distance(gp) > PRECISE_RADIUS {
             return None;
         }
-        goal_joints(world, &self.limits, seed, gp, gq)
+        let tq = if tq.dot(gq) < 0.0 { -tq } else { tq };
+        Some(
+            PRECISE_ORIENTATIONS
+                .map(|f| goal_joints(world, &self.limits, seed, gp, gq.slerp(tq, f))),
+        )
     }
 
     /// The goal candidate of a tick from `q0` (the previous plan ending at `prev_end`): the joint-space line to the
@@ -481,12 +506,24 @@ impl Planner {
         q0: &[f64; DOF],
         prev_end: Option<&[f64; DOF]>,
     ) -> Option<[[f64; NFREE]; GOAL_CANDIDATES]> {
-        let qg = self.precise_goal_joints(q0, prev_end.unwrap_or(q0))?;
-        let mut fast = [0.0; NFREE];
-        for j in 0..DOF {
-            fast[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT].fill(qg[j]);
+        let targets = self.precise_targets(q0, prev_end.unwrap_or(q0))?;
+        let fast = |qg: &[f64; DOF]| {
+            let mut x = [0.0; NFREE];
+            for j in 0..DOF {
+                x[j * FREE_PER_JOINT..(j + 1) * FREE_PER_JOINT].fill(qg[j]);
+            }
+            x
+        };
+        // A target without an inverse kinematics solution: the goal pose's fastest move in its place.
+        let qg = targets[0]?;
+        let mut out = [fast(&qg); GOAL_CANDIDATES];
+        out[1] = joint_line(q0, &qg);
+        for (o, t) in out[2..].iter_mut().zip(&targets[1..]) {
+            if let Some(t) = t {
+                *o = fast(t);
+            }
         }
-        Some([fast, joint_line(q0, &qg)])
+        Some(out)
     }
 
     /// The end refinement: the best trajectory with its end moved onto the goal's inverse kinematics solution
@@ -498,7 +535,7 @@ impl Planner {
     fn refine(&mut self, window: &Window, best: &mut Best) -> bool {
         let end: [f64; DOF] =
             std::array::from_fn(|j| best.x[j * FREE_PER_JOINT + FREE_PER_JOINT - 1]);
-        let Some(qg) = self.precise_goal_joints(&end, &end) else {
+        let Some(targets) = self.precise_targets(&end, &end) else {
             return false;
         };
         let Some(pr) = self.precise.as_deref_mut() else {
@@ -506,8 +543,18 @@ impl Planner {
         };
         pr.variants[0] = best.x;
         let mut n = 1;
-        for shape in &REFINE_SHAPES {
-            for step in REFINE_STEPS {
+        let all: [usize; REFINE_SHAPES.len()] = std::array::from_fn(|i| i);
+        for (ti, qg) in targets.iter().enumerate() {
+            let Some(qg) = qg else { continue };
+            let (shapes, steps): (&[usize], &[f64]) = if ti == 0 {
+                (&all, &REFINE_STEPS)
+            } else {
+                (&REFINE_OTHER, &REFINE_STEPS[..1])
+            };
+            for (shape, &step) in shapes
+                .iter()
+                .flat_map(|&s| steps.iter().map(move |st| (&REFINE_SHAPES[s], st)))
+            {
                 let v = &mut pr.variants[n];
                 *v = best.x;
                 for j in 0..DOF {
@@ -521,6 +568,9 @@ impl Planner {
                 window.constrain(v);
                 n += 1;
             }
+        }
+        if n == 1 {
+            return false;
         }
         let ev = self.opt.evaluator();
         let dt = window.horizon / self.steps as f64;
@@ -536,10 +586,32 @@ impl Planner {
         }
         ev.evaluate(&mut pr.block, n, &mut pr.costs);
         let c = &pr.costs;
+        // The cheapest variant by the whole cost; failing that, by the goal's terms alone among the variants that
+        // keep every pair at least as far out of its safety distance as the best does (or out of it altogether):
+        // near an obstacle the collision term's barrier, which prices any approach, can outweigh the last
+        // millimetres of the goal terms (offline_wall, seed 1: 1.9 mm short at the wall), while the safety
+        // distance, what the barrier is for, holds either way.
+        let goal_cost = |l: usize| -> f64 {
+            ev.model
+                .terms()
+                .iter()
+                .zip(&c.terms[l])
+                .filter(|((t, _), _)| matches!(t, Term::Goal | Term::Orientation))
+                .map(|(_, v)| v)
+                .sum()
+        };
         let mut pick = 0;
         for i in 1..n {
             if c.cost[i] < c.cost[pick] {
                 pick = i;
+            }
+        }
+        if pick == 0 {
+            let floor = c.min_clearance[0].min(0.0);
+            for i in 1..n {
+                if c.min_clearance[i] >= floor && goal_cost(i) < goal_cost(pick) {
+                    pick = i;
+                }
             }
         }
         if pick == 0 {
@@ -723,7 +795,22 @@ impl Planner {
         self.plan
             .cost_per_iteration
             .extend_from_slice(&r.cost_per_iteration);
-        let refined = intrusion == Intrusion::None && self.refine(&window, &mut best);
+        // An offline plan is executed open loop and never replanned: refine its end until no variant costs less
+        // (a half step at a time where the whole costs more); the MPC refines once a tick, and ticks again.
+        let rounds = if self.offline.is_some() {
+            OFFLINE_REFINE_ROUNDS
+        } else {
+            1
+        };
+        let mut refined = false;
+        if intrusion == Intrusion::None {
+            for _ in 0..rounds {
+                if !self.refine(&window, &mut best) {
+                    break;
+                }
+                refined = true;
+            }
+        }
         if let Some(probe) = self.escape.as_deref_mut() {
             probe.prev = Some((window, best.x));
         }

@@ -181,7 +181,7 @@ fn cem_plans_on_the_shipped_scenes_are_bit_identical_to_the_recorded_ones() {
             0x9291_0ae4_08b6_1cd7,
             0x51e5_f734_0222_19af,
             0x93fc_dde8_8f20_0ed4,
-            0xbf63_fdb6_aa76_631f
+            0x07ad_4a3d_2859_d642
         ],
         "recorded {got:#018x?}"
     );

@@ -6,7 +6,8 @@
 //! - `precise`: `--pos-tol` / `--rot-tol` (default 1 mm / 0.02 rad), the planner's precise goals on;
 //! - `old`: 1 cm / 0.3 rad (the thesis' tolerances), precise goals off (the thesis' CEM alone);
 //! - `cem-tight`: the tight tolerances with precise goals off (what sampling alone does with them);
-//! - `old-precise`: the old tolerances, precise goals on.
+//! - `old-precise`: the old tolerances, precise goals on;
+//! - `scene`: the scene file's own tolerances, precise goals on.
 //!
 //! Prints per goal: reached (of the seeds), time to goal (s since the start of the motion or the previous goal),
 //! and the truth's pose error (the controller's true joint positions through the kinematics, never the planner's
@@ -29,7 +30,7 @@ pub struct Args {
     /// Seeds, comma-separated (planner, arm and mocap noise).
     #[arg(long, value_delimiter = ',', default_value = "1,2,3,4,5,6,7,8,9,10")]
     seeds: Vec<u64>,
-    /// Variants, comma-separated: precise, old, cem-tight, old-precise.
+    /// Variants, comma-separated: precise, old, cem-tight, old-precise, scene.
     #[arg(long, value_delimiter = ',', default_value = "precise,old")]
     variants: Vec<String>,
     /// Position tolerance of the tight variants, m.
@@ -73,15 +74,17 @@ struct Run {
     goals: Vec<GoalRow>,
 }
 
-fn variant(name: &str, tight: (f64, f64)) -> anyhow::Result<((f64, f64), bool)> {
+/// A variant's tolerances (`None`: the scene's own) and whether precise goals are on.
+fn variant(name: &str, tight: (f64, f64)) -> anyhow::Result<(Option<(f64, f64)>, bool)> {
     Ok(match name {
-        "precise" => (tight, true),
-        "old" => (OLD_TOL, false),
-        "cem-tight" => (tight, false),
-        "old-precise" => (OLD_TOL, true),
-        _ => {
-            anyhow::bail!("--variants: `{name}` is not one of precise, old, cem-tight, old-precise")
-        }
+        "precise" => (Some(tight), true),
+        "old" => (Some(OLD_TOL), false),
+        "cem-tight" => (Some(tight), false),
+        "old-precise" => (Some(OLD_TOL), true),
+        "scene" => (None, true),
+        _ => anyhow::bail!(
+            "--variants: `{name}` is not one of precise, old, cem-tight, old-precise, scene"
+        ),
     })
 }
 
@@ -183,7 +186,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         tight.0 > 0.0 && tight.0.is_finite() && tight.1 > 0.0 && tight.1 < std::f64::consts::PI,
         "--pos-tol must be > 0 m and --rot-tol within (0, π) rad"
     );
-    let variants: Vec<(String, (f64, f64), bool)> = args
+    let variants: Vec<(String, Option<(f64, f64)>, bool)> = args
         .variants
         .iter()
         .map(|v| variant(v, tight).map(|(t, p)| (v.clone(), t, p)))
@@ -205,7 +208,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     let config_dir = crate::demo::config_dir()?;
     let mut runs = Vec::new();
     for path in &scenes {
-        for (name, (pt, rt), precise) in &variants {
+        for (name, tol, precise) in &variants {
             for &seed in &args.seeds {
                 let mut cfg = EpisodeConfig::demo(path, seed, &config_dir)?;
                 if cfg.scene.task.kind == TaskKind::Push || cfg.scene.task.goals.is_empty() {
@@ -213,9 +216,11 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
                 }
                 cfg.threads = args.threads;
                 cfg.node.overrides.precise = Some(*precise);
-                for g in &mut cfg.scene.task.goals {
-                    g.pos_tolerance = *pt;
-                    g.rot_tolerance = *rt;
+                if let Some((pt, rt)) = tol {
+                    for g in &mut cfg.scene.task.goals {
+                        g.pos_tolerance = *pt;
+                        g.rot_tolerance = *rt;
+                    }
                 }
                 let r = run_one(cfg, name)?;
                 eprintln!(
@@ -243,7 +248,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         args.seeds, args.threads, tight.0, tight.1, OLD_TOL.0, OLD_TOL.1
     );
     println!(
-        "variants: precise = tight tolerances, precise goals on; old = old tolerances, precise goals off; cem-tight = tight, off; old-precise = old, on"
+        "variants: precise = tight tolerances, precise goals on; old = old tolerances, precise goals off; cem-tight = tight, off; old-precise = old, on; scene = the scene's tolerances, on"
     );
     println!(
         "errors: the truth's TCP pose error when the goal was reached (else the smallest of its phase); median p99 max over the seeds"
