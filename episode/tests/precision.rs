@@ -82,7 +82,7 @@ fn every_shipped_scene_reaches_its_goals_to_1_mm_and_0_02_rad_on_the_truth() {
                         r.summary.run.failure
                     );
                 }
-                TaskKind::Reach => {
+                _ => {
                     let n = scene.task.goals.len();
                     let advance = cfg.node.advance_goals;
                     let mut ep = Episode::new(cfg).unwrap();
