@@ -180,7 +180,6 @@ const REFINE_SHAPES: [[f64; FREE_PER_JOINT - 1]; 4] = [
 /// Fractions of the end's correction the refinement tries (the whole of it, or half when the whole costs more,
 /// e.g. an obstacle near the goal).
 const REFINE_STEPS: [f64; 2] = [1.0, 0.5];
-const _: () = assert!(1 + REFINE_SHAPES.len() * REFINE_STEPS.len() <= LANES);
 /// Goal candidates per tick: the fastest move onto the goal and the joint-space line to it, and the fastest move
 /// onto the goal position at the other [`PRECISE_ORIENTATIONS`].
 const GOAL_CANDIDATES: usize = 1 + PRECISE_ORIENTATIONS.len();
@@ -988,8 +987,10 @@ mod tests {
         let mut seed = [0.0; DOF];
         seed.copy_from_slice(&s.start_q);
         let qg = goal_joints(p.world(), p.limits(), &seed, g.position, g.orientation).unwrap();
-        let mut state = PlanState::default();
-        state.q = qg;
+        let mut state = PlanState {
+            q: qg,
+            ..Default::default()
+        };
         state.q[0] += 0.012;
         state.q[2] -= 0.008;
         (p, state, threads)

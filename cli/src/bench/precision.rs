@@ -74,8 +74,11 @@ struct Run {
     goals: Vec<GoalRow>,
 }
 
-/// A variant's tolerances (`None`: the scene's own) and whether precise goals are on.
-fn variant(name: &str, tight: (f64, f64)) -> anyhow::Result<(Option<(f64, f64)>, bool)> {
+/// Position (m) and orientation (rad) tolerances of every goal; `None`: the scene's own.
+type Tolerances = Option<(f64, f64)>;
+
+/// A variant's tolerances and whether precise goals are on.
+fn variant(name: &str, tight: (f64, f64)) -> anyhow::Result<(Tolerances, bool)> {
     Ok(match name {
         "precise" => (Some(tight), true),
         "old" => (Some(OLD_TOL), false),
@@ -186,7 +189,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         tight.0 > 0.0 && tight.0.is_finite() && tight.1 > 0.0 && tight.1 < std::f64::consts::PI,
         "--pos-tol must be > 0 m and --rot-tol within (0, π) rad"
     );
-    let variants: Vec<(String, Option<(f64, f64)>, bool)> = args
+    let variants: Vec<(String, Tolerances, bool)> = args
         .variants
         .iter()
         .map(|v| variant(v, tight).map(|(t, p)| (v.clone(), t, p)))
