@@ -61,9 +61,10 @@ pub struct Plan {
     pub intrusion: Intrusion,
     /// The best trajectory is escape candidate `i` (the braking trajectory is 0), or not a candidate (`None`).
     pub best_candidate: Option<usize>,
-    /// The goal candidate (the joint-space line to the goal's inverse kinematics, added near a goal with
-    /// `[planner] precise`) is candidate `i` of this tick's samples (after the escape candidates; counted in
-    /// [`Plan::candidates`]), or was not added.
+    /// The goal candidates (added near a goal with `[planner] precise`: the fastest move onto the goal's inverse
+    /// kinematics, the joint-space line to it, and the fastest moves onto the goal position at the TCP's own and a
+    /// halfway orientation) start at candidate `i` of this tick's samples (after the escape candidates; counted in
+    /// [`Plan::candidates`]); `None` when none was added.
     pub goal_candidate: Option<usize>,
     /// The best trajectory's end was refined onto the goal's inverse kinematics (`[planner] precise`, see
     /// [`Planner::tick`]): the plan is the refined trajectory, its cost and terms the refined one's.
@@ -166,8 +167,9 @@ const _: () = assert!(2 * DOF < sim_backend::world::LANES);
 /// Within this distance of the goal position (m) the precise-goal machinery acts (`[planner] precise`): the goal
 /// candidate when the start's TCP is this near, the end refinement when the best plan's end is. Far from a goal the
 /// thesis' CEM plans alone (the joint-space line is no path past obstacles, and the golden CEM hashes, whose
-/// scenes start far from their goals, stay as recorded); the last centimetres are where sampling dithers: with
-/// Σ's floor (σ ≈ 3 cm at the TCP) the best of 1000 draws ends ~0.5–1 cm from the goal, tick after tick.
+/// scenes start far from their goals, stay as recorded); the last centimetres are where sampling dithers (Σ's
+/// floor keeps the draws centimetres apart at the TCP: offline_wall's best plan of seeds 1–3 ends 6.5–8.1 mm from
+/// its goal without the refinement, 0–0.9 mm with it).
 pub const PRECISE_RADIUS: f64 = 0.05;
 /// How the end refinement spreads the end's correction Δ over the free coefficients c_3..c_7 (fractions of Δ; the
 /// end position moves by all of it): the end alone, a linear ramp, a late quadratic one.
