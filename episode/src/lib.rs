@@ -20,6 +20,7 @@
 //! contact check ([`sim_backend::standin::model::ArmModel::clearance`]), not from the planner.
 
 pub mod config_dir;
+pub mod offline;
 pub mod scenario;
 pub mod stack;
 pub mod stats;
