@@ -1,7 +1,10 @@
 //! A small typed layer over iceoryx2: open a topic by its frame type, without repeating QoS.
 //!
-//! - A [`Domain`] is a name prefix for every iceoryx2 resource: parallel tests, a demo and a production stack on one
-//!   host never see each other's services.
+//! - A [`Domain`] is a directory of its own under the stack's private shared-memory root ([`crate::shm_root`]):
+//!   parallel tests, a demo and a production stack on one host never see each other's services, and no other user
+//!   can enter, read, block or squat any of them.
+//! - Every iceoryx2 resource is a file under that directory ([`Service`], iceoryx2's `ipc` service with its
+//!   `/dev/shm` segments replaced by the file-backed ones), never a POSIX shared-memory name in `/dev/shm`.
 //! - Topics are single-writer ([`MAX_PUBLISHERS`] = 1): a second live publisher is refused.
 //! - Subscribers see the latest: the service overflows safely (the oldest sample is dropped, a publisher never
 //!   blocks), buffers are small, and [`Subscriber::latest`] drains the queue and returns the newest valid frame.
@@ -14,6 +17,8 @@
 
 use core::marker::PhantomData;
 use core::time::Duration;
+use std::os::unix::fs::MetadataExt;
+use std::path::{Path, PathBuf};
 
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::port::listener::Listener;
@@ -25,7 +30,10 @@ use iceoryx2::service::attribute::{AttributeKey, AttributeSpecifier, AttributeVe
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 
 use crate::frames::Frame;
+pub use crate::iox_service::Service;
+use crate::shm_root::{self, ShmRootError};
 use crate::validate::{FrameError, RejectCounts};
+use iceoryx2::service::Service as _;
 
 /// At most one live publisher per topic.
 pub const MAX_PUBLISHERS: usize = 1;
@@ -57,6 +65,15 @@ pub enum IpcError {
         domain: String,
         /// Why it is refused.
         reason: &'static str,
+    },
+    /// The domain's directory, or the shared-memory root above it, cannot be used (another user's, others may
+    /// enter it, or this process may not): "permission denied on <path>: why".
+    #[error("iceoryx2 domain `{domain}`: {source}")]
+    ShmRoot {
+        /// Domain.
+        domain: String,
+        /// What is wrong with which directory.
+        source: ShmRootError,
     },
     /// A node could not be created.
     #[error("cannot create iceoryx2 node `{node}` in domain `{domain}`: {source:?}")]
@@ -124,10 +141,20 @@ pub enum IpcError {
     },
 }
 
-/// A name prefix for every iceoryx2 resource of one urcem stack.
+/// The prefix of every iceoryx2 file in a domain's directory.
+const PREFIX: &str = "iox2_";
+/// The longest unix socket path (`sun_path`, 108 bytes with its NUL).
+const MAX_SOCKET_PATH: usize = 107;
+/// The longest file name iceoryx2 gives a unix socket in a domain's directory: an event's socket is named by a
+/// listener id (a u128 in decimal, up to 39 digits) with the suffix `.event`.
+const LONGEST_SOCKET_NAME: usize = PREFIX.len() + 39 + ".event".len();
+
+/// One urcem stack's iceoryx2 resources: the directory `<root>/<name>` under the private shared-memory root
+/// ([`shm_root`]), which only this user can enter.
 #[derive(Debug, Clone)]
 pub struct Domain {
     name: String,
+    dir: PathBuf,
     config: iceoryx2::config::Config,
 }
 
@@ -137,8 +164,15 @@ impl Domain {
     /// What a domain name may be, in the words config errors use.
     pub const ALLOWED: &'static str = "1 to 32 characters of [A-Za-z0-9_-]";
 
-    /// A domain from a name of 1–32 characters `[A-Za-z0-9_-]`.
+    /// A domain from a name of 1–32 characters `[A-Za-z0-9_-]`, under this process's shared-memory root
+    /// ([`shm_root::resolve`]: `URCEM_SHM_ROOT`, else the user's default). Touches no file: the directories are
+    /// made and checked by [`Self::node`].
     pub fn new(name: &str) -> Result<Self, IpcError> {
+        Self::in_root(name, &shm_root::resolve())
+    }
+
+    /// A domain under the shared-memory root `root` (tests use a root of their own).
+    pub fn in_root(name: &str, root: &Path) -> Result<Self, IpcError> {
         quiet_iceoryx_logs();
         let bad = |reason| {
             Err(IpcError::InvalidDomain {
@@ -155,17 +189,51 @@ impl Domain {
         {
             return bad("only ASCII letters, digits, `_` and `-` are allowed");
         }
+        let dir = root.join(name);
+        if dir.as_os_str().len() + 1 + LONGEST_SOCKET_NAME > MAX_SOCKET_PATH {
+            return bad(
+                "its directory under the shared-memory root is too long for a unix socket path: use a shorter \
+                 name or root (URCEM_SHM_ROOT)",
+            );
+        }
         let mut config = iceoryx2::config::Config::global_config().clone();
-        let prefix = format!("iox2_{name}_");
         config.global.prefix =
-            FileName::new(prefix.as_bytes()).map_err(|_| IpcError::InvalidDomain {
+            FileName::new(PREFIX.as_bytes()).expect("the prefix is a valid file name");
+        let dir_str = dir.to_str().ok_or(IpcError::InvalidDomain {
+            domain: name.to_string(),
+            reason: "the shared-memory root is not valid UTF-8",
+        })?;
+        let root_path = iceoryx2::prelude::Path::new(dir_str.as_bytes()).map_err(|_| {
+            IpcError::InvalidDomain {
                 domain: name.to_string(),
-                reason: "not a valid file name",
-            })?;
+                reason: "the shared-memory root is not a path iceoryx2 accepts",
+            }
+        })?;
+        config.global.set_root_path(&root_path);
         Ok(Self {
             name: name.to_string(),
+            dir,
             config,
         })
+    }
+
+    /// The directory that holds every iceoryx2 resource of this domain.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Creates the root and the domain's directory if missing (mode 0700) and checks that only this user can
+    /// enter them (see [`shm_root`]).
+    pub fn ensure_private(&self) -> Result<(), IpcError> {
+        let wrap = |source| IpcError::ShmRoot {
+            domain: self.name.clone(),
+            source,
+        };
+        if let Some(root) = self.dir.parent() {
+            shm_root::ensure_private_dir(root).map_err(wrap)?;
+        }
+        shm_root::ensure_private_dir(&self.dir).map_err(wrap)?;
+        Ok(())
     }
 
     /// The domain's name.
@@ -173,7 +241,8 @@ impl Domain {
         &self.name
     }
 
-    /// Creates a node in this domain and removes the resources of the domain's dead nodes first.
+    /// Creates a node in this domain and removes the resources of the domain's dead nodes first. Makes and checks
+    /// the domain's directory first ([`Self::ensure_private`]).
     pub fn node(&self, node_name: &str) -> Result<Node, IpcError> {
         let node_err = |source| IpcError::Node {
             node: node_name.to_string(),
@@ -182,12 +251,16 @@ impl Domain {
         };
         let name =
             NodeName::new(node_name).map_err(|_| node_err(NodeCreationFailure::InternalError))?;
+        self.ensure_private()?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(&self.config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
-            .map_err(node_err)?;
+            .create::<Service>()
+            .map_err(|e| {
+                permission_problem(&self.name, &self.dir, &format!("{e:?}"))
+                    .unwrap_or_else(|| node_err(e))
+            })?;
         let cleanup = node.try_cleanup_dead_nodes();
         if cleanup.cleanups > 0 || cleanup.failed_cleanups > 0 {
             tracing::info!(
@@ -200,8 +273,56 @@ impl Domain {
         Ok(Node {
             node,
             domain: self.name.clone(),
+            dir: self.dir.clone(),
         })
     }
+}
+
+/// When an iceoryx2 operation failed for want of permission, the error naming the path: a file in the domain's
+/// directory that belongs to another user (made by another account running the same domain), or the directory
+/// itself when iceoryx2 says `InsufficientPermissions` of a file it names not. `None` when permissions are not the
+/// cause.
+fn permission_problem(domain: &str, dir: &Path, detail: &str) -> Option<IpcError> {
+    let denied = |path: PathBuf, reason: String| IpcError::ShmRoot {
+        domain: domain.to_string(),
+        source: ShmRootError::PermissionDenied { path, reason },
+    };
+    let me = shm_root::euid();
+    if let Some((path, uid)) = foreign_entry(dir, me, 3) {
+        return Some(denied(
+            path,
+            format!(
+                "owned by uid {uid}, not by this process's uid {me}: run every process of a stack as one user \
+                 (iceoryx2 said {detail})"
+            ),
+        ));
+    }
+    detail.contains("InsufficientPermissions").then(|| {
+        denied(
+            dir.to_path_buf(),
+            format!("iceoryx2 could not open or create a file in it ({detail})"),
+        )
+    })
+}
+
+/// The first entry under `dir` (down to `depth` levels) not owned by `me`, with its owner.
+fn foreign_entry(dir: &Path, me: u32, depth: usize) -> Option<(PathBuf, u32)> {
+    let entries = std::fs::read_dir(dir).ok()?;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let Ok(m) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        if m.uid() != me {
+            return Some((path, m.uid()));
+        }
+        if m.is_dir() && depth > 1 {
+            if let Some(found) = foreign_entry(&path, me, depth - 1) {
+                return Some(found);
+            }
+        }
+    }
+    None
 }
 
 fn quiet_iceoryx_logs() {
@@ -212,12 +333,13 @@ fn quiet_iceoryx_logs() {
 /// A process's handle on its domain: creates publishers and subscribers.
 #[derive(Debug)]
 pub struct Node {
-    node: iceoryx2::node::Node<ipc::Service>,
+    node: iceoryx2::node::Node<Service>,
     domain: String,
+    dir: PathBuf,
 }
 
 type PubSubFactory<F> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, F, ()>;
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<Service, F, ()>;
 
 impl Node {
     /// The domain's name.
@@ -232,12 +354,13 @@ impl Node {
     }
 
     fn err(&self, service: &str, what: &'static str, detail: impl core::fmt::Debug) -> IpcError {
-        IpcError::Iceoryx {
+        let detail = format!("{detail:?}");
+        permission_problem(&self.domain, &self.dir, &detail).unwrap_or_else(|| IpcError::Iceoryx {
             service: service.into(),
             domain: self.domain.clone(),
             what,
-            detail: format!("{detail:?}"),
-        }
+            detail,
+        })
     }
 
     fn service_name(&self, service: &str) -> Result<ServiceName, IpcError> {
@@ -248,7 +371,7 @@ impl Node {
     fn topic_builder<F: Frame>(
         &self,
         name: &ServiceName,
-    ) -> iceoryx2::service::builder::publish_subscribe::Builder<F, (), ipc::Service> {
+    ) -> iceoryx2::service::builder::publish_subscribe::Builder<F, (), Service> {
         self.node
             .service_builder(name)
             .publish_subscribe::<F>()
@@ -304,7 +427,7 @@ impl Node {
     /// Reads the layout attribute of an existing topic, whatever its payload type.
     fn peer_layout(&self, name: &ServiceName) -> Option<String> {
         let details =
-            ipc::Service::details(name, self.node.config(), MessagingPattern::PublishSubscribe)
+            Service::details(name, self.node.config(), MessagingPattern::PublishSubscribe)
                 .ok()
                 .flatten()?;
         let key = AttributeKey::new(LAYOUT_KEY).ok()?;
@@ -315,7 +438,7 @@ impl Node {
     fn open_event(
         &self,
         service: &str,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, IpcError> {
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Service>, IpcError> {
         let name = self.service_name(service)?;
         self.node
             .service_builder(&name)
@@ -414,8 +537,8 @@ impl std::error::Error for PublishError {}
 
 /// The single writer of a topic. Publishing is allocation-free and never blocks.
 pub struct Publisher<F: Frame> {
-    publisher: IoxPublisher<ipc::Service, F, ()>,
-    notifier: Notifier<ipc::Service>,
+    publisher: IoxPublisher<Service, F, ()>,
+    notifier: Notifier<Service>,
     seq: u64,
     _f: PhantomData<F>,
 }
@@ -498,8 +621,8 @@ impl std::error::Error for ReceiveError {}
 
 /// A subscriber: validates every frame (layout, NaN/inf, counts), counts rejections, tracks sequence gaps.
 pub struct Subscriber<F: Frame> {
-    subscriber: IoxSubscriber<ipc::Service, F, ()>,
-    listener: Listener<ipc::Service>,
+    subscriber: IoxSubscriber<Service, F, ()>,
+    listener: Listener<Service>,
     stats: SubscriberStats,
     last_seq: Option<u64>,
 }
@@ -600,7 +723,7 @@ impl<F: Frame> Subscriber<F> {
     }
 
     /// The listener, for a custom iceoryx2 WaitSet over several topics.
-    pub fn listener(&self) -> &Listener<ipc::Service> {
+    pub fn listener(&self) -> &Listener<Service> {
         &self.listener
     }
 }
