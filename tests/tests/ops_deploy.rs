@@ -111,9 +111,17 @@ fn units_carry_the_required_keys() {
         assert!(wd > 0.0, "{s}");
         assert_eq!(one(u, s, "Service", "NoNewPrivileges"), "yes", "{s}");
         assert_eq!(one(u, s, "Service", "ProtectSystem"), "strict", "{s}");
+        // The shared-memory root: one private directory for the four units, kept across any one's restart.
+        assert_eq!(one(u, s, "Service", "RuntimeDirectory"), "urcem", "{s}");
+        assert_eq!(one(u, s, "Service", "RuntimeDirectoryMode"), "0700", "{s}");
+        assert_eq!(
+            one(u, s, "Service", "RuntimeDirectoryPreserve"),
+            "yes",
+            "{s}"
+        );
         assert!(
-            get(u, "Service", "ReadWritePaths").contains(&"/dev/shm"),
-            "{s}: /dev/shm must stay writable"
+            get(u, "Service", "Environment").contains(&"URCEM_SHM_ROOT=/run/urcem"),
+            "{s}: every process of the stack names the same shared-memory root"
         );
         assert!(get(u, "Unit", "PartOf").contains(&"urcem.target"), "{s}");
         assert!(
