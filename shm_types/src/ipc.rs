@@ -316,10 +316,11 @@ fn foreign_entry(dir: &Path, me: u32, depth: usize) -> Option<(PathBuf, u32)> {
         if m.uid() != me {
             return Some((path, m.uid()));
         }
-        if m.is_dir() && depth > 1 {
-            if let Some(found) = foreign_entry(&path, me, depth - 1) {
-                return Some(found);
-            }
+        if m.is_dir()
+            && depth > 1
+            && let Some(found) = foreign_entry(&path, me, depth - 1)
+        {
+            return Some(found);
         }
     }
     None
