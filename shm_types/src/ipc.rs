@@ -67,7 +67,7 @@ pub enum IpcError {
         reason: &'static str,
     },
     /// The domain's directory, or the shared-memory root above it, cannot be used (another user's, others may
-    /// enter it, or this process may not): "permission denied on <path>: why".
+    /// enter it, or this process may not): `permission denied on <path>: why`.
     #[error("iceoryx2 domain `{domain}`: {source}")]
     ShmRoot {
         /// Domain.
