@@ -75,7 +75,7 @@ fn scene_file(name: &str) -> anyhow::Result<PathBuf> {
     if p.extension().is_some_and(|e| e == "toml") {
         return Ok(p.to_path_buf());
     }
-    let f = crate::demo::config_dir()?
+    let f = crate::demo::config_dir(None)?
         .join("scenes")
         .join(format!("{name}.toml"));
     if !f.is_file() {

@@ -55,7 +55,9 @@ fn every_shipped_scene_reaches_its_goals_to_1_mm_and_0_02_rad_on_the_truth() {
     let mut ran = 0;
     scenes.retain(|p| {
         let name = p.file_stem().unwrap().to_str().unwrap();
-        !matches!(name, "collision_avoidance" | "offline_wall")
+        // A work cell without goals (urcem up's `cell`) has nothing to reach.
+        let idle = Scene::load(p).is_ok_and(|s| s.task.goals.is_empty());
+        !matches!(name, "collision_avoidance" | "offline_wall") && !idle
     });
     for path in &scenes {
         for seed in 1..=3 {

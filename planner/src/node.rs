@@ -179,6 +179,9 @@ pub struct PlannerNode {
     follow: Option<Follow>,
     /// The scene's own task (for a command of kind SceneDefault).
     scene_seq: Sequencer,
+    /// A scene without goals holds the arm where it is at the first tick (not at the scene's start pose: a
+    /// restarted planner finds the arm wherever the last task left it).
+    hold_at_start: bool,
 }
 
 /// A follow task's body and the goal in its frame.
@@ -247,6 +250,8 @@ impl PlannerNode {
             task_status,
             follow: None,
             scene_seq: Sequencer::from_scene(scene),
+            hold_at_start: scene.task.goals.is_empty()
+                && scene.task.kind == sim_backend::world::TaskKind::Reach,
         })
     }
 
@@ -341,6 +346,13 @@ impl PlannerNode {
             .expire(&mut self.planner, t_state, self.cfg.mocap_timeout_ns);
         let t_eff = t_state + self.cfg.lead_ns;
         let state = state_at_effect(js, self.last.as_ref(), t_eff, self.cfg.lead_ns);
+        if std::mem::take(&mut self.hold_at_start) {
+            let tol = (
+                shm_types::TASK_DEFAULT_POS_TOLERANCE,
+                shm_types::TASK_DEFAULT_ROT_TOLERANCE,
+            );
+            self.hold_here(&state, tol);
+        }
         while let Some(t) = self
             .pending_tasks
             .pop_front_if(|t| t.header.stamp_ns <= t_state)

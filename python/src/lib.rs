@@ -103,14 +103,16 @@ fn task_name(k: TaskKind) -> &'static str {
     }
 }
 
-/// The scenes an episode can run (every scene in `config/scenes/` whose task is not an offline plan).
+/// The scenes an episode can run (every scene in `config/scenes/` whose task is not an offline plan and has
+/// something to do: a work cell without goals, `urcem up`'s `cell`, waits for tasks and is no scenario).
 #[pyfunction]
 fn scenarios() -> PyResult<Vec<String>> {
     let dir = config_dir(None)?.join("scenes");
     let mut out = Vec::new();
     for n in scene_names()? {
         let s = sim_backend::world::Scene::load(&dir.join(format!("{n}.toml"))).map_err(err)?;
-        if s.task.kind != TaskKind::Offline {
+        let idle = s.task.kind == TaskKind::Reach && s.task.goals.is_empty();
+        if s.task.kind != TaskKind::Offline && !idle {
             out.push(n);
         }
     }

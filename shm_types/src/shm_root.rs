@@ -8,7 +8,9 @@
 //! Which root, first match wins:
 //! 1. `URCEM_SHM_ROOT` ([`SHM_ROOT_ENV`]), when set and not empty;
 //! 2. `/run/urcem` for root, or for the user that owns `/run/urcem` (the systemd units' `RuntimeDirectory=urcem`,
-//!    so `sudo -u urcem urcem stop` meets the units' stack without setting anything);
+//!    so `sudo -u urcem urcem stop` meets the units' stack without setting anything), when `/run` is a RAM file
+//!    system (tmpfs, as on every systemd machine; in a container it may be a disk, where the frames' files would
+//!    be written back to the disk under the servo's feet);
 //! 3. `$XDG_RUNTIME_DIR/urcem` (a per-user tmpfs, mode 0700, made by the login manager);
 //! 4. `/dev/shm/urcem-<uid>` (tmpfs; another user can create it first, which is then refused, not used).
 //!
@@ -80,17 +82,39 @@ pub fn resolve() -> PathBuf {
         std::env::var_os(SHM_ROOT_ENV),
         std::env::var_os("XDG_RUNTIME_DIR"),
         euid(),
+        in_ram(Path::new("/run")),
     )
 }
 
-/// [`resolve`] with its inputs given: the variable's value, `XDG_RUNTIME_DIR`, the effective uid.
-pub fn resolve_from(env: Option<OsString>, xdg_runtime_dir: Option<OsString>, uid: u32) -> PathBuf {
+/// Whether `path` is on a RAM file system (tmpfs or ramfs).
+pub fn in_ram(path: &Path) -> bool {
+    const TMPFS_MAGIC: i64 = 0x0102_1994;
+    const RAMFS_MAGIC: i64 = 0x8584_58f6;
+    let Ok(c) = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()) else {
+        return false;
+    };
+    // SAFETY: statfs(2) writes into the zeroed struct we own; `c` is a NUL-terminated path.
+    unsafe {
+        let mut st: libc::statfs = std::mem::zeroed();
+        libc::statfs(c.as_ptr(), &mut st) == 0
+            && matches!(st.f_type as i64, TMPFS_MAGIC | RAMFS_MAGIC)
+    }
+}
+
+/// [`resolve`] with its inputs given: the variable's value, `XDG_RUNTIME_DIR`, the effective uid, whether `/run` is
+/// a RAM file system.
+pub fn resolve_from(
+    env: Option<OsString>,
+    xdg_runtime_dir: Option<OsString>,
+    uid: u32,
+    run_in_ram: bool,
+) -> PathBuf {
     if let Some(root) = env.filter(|v| !v.is_empty()) {
         return PathBuf::from(root);
     }
     let system = Path::new(SYSTEM_ROOT);
     let owns_system = std::fs::symlink_metadata(system).is_ok_and(|m| m.is_dir() && m.uid() == uid);
-    if uid == 0 || owns_system {
+    if run_in_ram && (uid == 0 || owns_system) {
         return system.to_path_buf();
     }
     if let Some(xdg) = xdg_runtime_dir.filter(|v| !v.is_empty()) {
@@ -200,22 +224,31 @@ mod tests {
     #[test]
     fn the_variable_wins_then_the_users_default() {
         assert_eq!(
-            resolve_from(os("/x/y"), os("/run/user/1000"), 1000),
+            resolve_from(os("/x/y"), os("/run/user/1000"), 1000, true),
             PathBuf::from("/x/y")
         );
-        assert_eq!(resolve_from(os(""), None, 0), PathBuf::from(SYSTEM_ROOT));
         assert_eq!(
-            resolve_from(None, os("/run/user/1000"), 0),
+            resolve_from(os(""), None, 0, true),
             PathBuf::from(SYSTEM_ROOT)
         );
+        assert_eq!(
+            resolve_from(None, os("/run/user/1000"), 0, true),
+            PathBuf::from(SYSTEM_ROOT)
+        );
+        // /run on a disk (a container): never there, the frames would be written back to the disk.
+        assert_eq!(
+            resolve_from(None, None, 0, false),
+            PathBuf::from("/dev/shm/urcem-0")
+        );
+        assert!(in_ram(Path::new("/dev/shm")), "/dev/shm is a tmpfs");
         // A uid that owns nothing in /run: its runtime dir, else a directory of its own in /dev/shm.
         let uid = 4_000_123;
         assert_eq!(
-            resolve_from(None, os("/run/user/4000123"), uid),
+            resolve_from(None, os("/run/user/4000123"), uid, true),
             PathBuf::from("/run/user/4000123/urcem")
         );
         assert_eq!(
-            resolve_from(None, os(""), uid),
+            resolve_from(None, os(""), uid, true),
             PathBuf::from("/dev/shm/urcem-4000123")
         );
     }

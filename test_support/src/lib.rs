@@ -62,6 +62,16 @@ pub fn repo() -> PathBuf {
         .to_path_buf()
 }
 
+/// `target/<profile>/` of the running test executable (`target/<profile>/deps/<test>`): where cargo put the
+/// workspace binaries of the same profile.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable's path");
+    exe.parent()
+        .and_then(|d| d.parent())
+        .expect("a test executable lives in target/<profile>/deps")
+        .to_path_buf()
+}
+
 /// `<repo>/.venv/bin/python`; fails the test with the instruction to make it when it is missing.
 #[track_caller]
 pub fn venv_python() -> PathBuf {

@@ -195,7 +195,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         .map(|v| variant(v, tight).map(|(t, p)| (v.clone(), t, p)))
         .collect::<Result<_, _>>()?;
     let scenes: Vec<PathBuf> = if args.scenes.is_empty() {
-        let dir = crate::demo::config_dir()?.join("scenes");
+        let dir = crate::demo::config_dir(None)?.join("scenes");
         let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)?
             .map(|e| e.map(|e| e.path()))
             .collect::<Result<_, _>>()?;
@@ -208,7 +208,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             .map(|s| crate::demo::scene_path(s))
             .collect::<Result<_, _>>()?
     };
-    let config_dir = crate::demo::config_dir()?;
+    let config_dir = crate::demo::config_dir(None)?;
     let mut runs = Vec::new();
     for path in &scenes {
         for (name, tol, precise) in &variants {
