@@ -353,11 +353,14 @@ impl PlannerNode {
             );
             self.hold_here(&state, tol);
         }
-        while let Some(t) = self
+        while self
             .pending_tasks
-            .pop_front_if(|t| t.header.stamp_ns <= t_state)
+            .front()
+            .is_some_and(|t| t.header.stamp_ns <= t_state)
         {
-            self.apply_task(&t, js, &state);
+            if let Some(t) = self.pending_tasks.pop_front() {
+                self.apply_task(&t, js, &state);
+            }
         }
         let servo = ServoState::from_u32(js.servo_state);
         if !matches!(servo, Some(ServoState::Following) | Some(ServoState::Ready)) {

@@ -640,7 +640,7 @@ impl TaskCommand {
 // ---------------------------------------------------------------------------------------------------------------
 // TaskStatus
 
-/// Where a task stands ([`TaskStatus::state`], [`TaskOutcome::state`]).
+/// Where a task stands ([`TaskOutcome::state`], of [`TaskStatus::current`] and each ended task).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u32)]
 pub enum TaskState {
@@ -696,7 +696,7 @@ impl TaskState {
     }
 }
 
-/// Why a task was rejected or failed ([`TaskStatus::reason`], [`TaskOutcome::reason`]); the outcome's `detail`
+/// Why a task was rejected or failed ([`TaskOutcome::reason`]); the outcome's `detail`
 /// names the target and the numbers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u32)]

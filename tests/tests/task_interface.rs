@@ -370,10 +370,9 @@ fn a_task_preempted_mid_motion_keeps_the_command_continuous() {
         if w[1].header.seq != w[0].header.seq + 1 {
             continue;
         }
-        for j in 0..6 {
-            let step = (w[1].qd_cmd[j] - w[0].qd_cmd[j]).abs();
-            let allowed = a_max[j] * period_s.max(dt) * 1.01 + 1e-9;
-            worst = worst.max(step / allowed);
+        for ((a, b), lim) in w[0].qd_cmd.iter().zip(&w[1].qd_cmd).zip(&a_max) {
+            let allowed = lim * period_s.max(dt) * 1.01 + 1e-9;
+            worst = worst.max((b - a).abs() / allowed);
         }
     }
     assert!(

@@ -9,6 +9,8 @@
 //! the world model (one lane each); the one nearest the current joints among those that keep the safety distance
 //! is the answer.
 
+use std::f64::consts::PI;
+
 use glam::{DQuat, DVec3};
 
 use super::rollout::{PairKind, QBlock, RolloutBlock, WorldModel};
@@ -22,8 +24,8 @@ const BRANCH_SEEDS: [[f64; 6]; 7] = [
     [0.0, -0.8, 1.8, -2.6, -1.57, 0.0],
     [0.0, -2.3, -1.8, -0.6, -1.57, 0.0],
     [0.0, -1.57, 1.57, 1.57, 1.57, 0.0],
-    [3.14, -1.57, 1.57, -1.57, -1.57, 0.0],
-    [-3.14, -1.57, 1.57, -1.57, -1.57, 0.0],
+    [PI, -1.57, 1.57, -1.57, -1.57, 0.0],
+    [-PI, -1.57, 1.57, -1.57, -1.57, 0.0],
 ];
 
 /// Why a goal pose cannot be reached safely.
@@ -208,10 +210,11 @@ pub fn check_joints(
 fn clearances(world: &WorldModel, qs: &[[f64; 6]]) -> Vec<(f64, Option<String>)> {
     let n = qs.len().min(LANES);
     let mut block = QBlock::new(1, world.dof());
-    for j in 0..world.dof() {
-        let lanes = block.q_mut(0, j);
-        for (l, v) in lanes.iter_mut().enumerate() {
-            *v = qs[l.min(n - 1)][j] as f32;
+    // Lanes past the configurations repeat the last one.
+    for l in 0..LANES {
+        let q = &qs[l.min(n - 1)];
+        for (j, &qj) in q.iter().enumerate().take(world.dof()) {
+            block.q_mut(0, j)[l] = qj as f32;
         }
     }
     let mut out = RolloutBlock::new(world, 1);
