@@ -61,15 +61,31 @@ pub struct Common {
     pub json: bool,
 }
 
-/// Tolerances, speed, timeout and waiting of a motion task.
+/// The tolerances of a task's targets.
 #[derive(Debug, Clone, clap::Args)]
-pub struct Motion {
+pub struct Tolerances {
     /// Position tolerance, mm.
     #[arg(long, default_value_t = 1.0)]
     pub tol_mm: f64,
     /// Orientation tolerance, degrees (default 0.02 rad).
     #[arg(long, default_value_t = 0.02f64.to_degrees())]
     pub tol_deg: f64,
+}
+
+impl Tolerances {
+    /// Checks them against the planner's ranges and writes them into `t` (m, rad).
+    fn apply(&self, t: &mut TaskCommand) -> anyhow::Result<()> {
+        t.pos_tolerance_m = tolerance_mm(self.tol_mm)?;
+        t.rot_tolerance_rad = tolerance_deg(self.tol_deg)?;
+        Ok(())
+    }
+}
+
+/// Tolerances, speed, timeout and waiting of a motion task.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Motion {
+    #[command(flatten)]
+    pub tolerances: Tolerances,
     /// Fraction of the joint speed limits, (0, 1].
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
@@ -132,12 +148,8 @@ pub struct FollowArgs {
         value_name = "X,Y,Z[,QW,QX,QY,QZ]"
     )]
     pub offset: Option<Vec<f64>>,
-    /// Position tolerance, mm.
-    #[arg(long, default_value_t = 1.0)]
-    pub tol_mm: f64,
-    /// Orientation tolerance, degrees.
-    #[arg(long, default_value_t = 0.02f64.to_degrees())]
-    pub tol_deg: f64,
+    #[command(flatten)]
+    pub tolerances: Tolerances,
     #[command(flatten)]
     pub common: Common,
 }
@@ -184,8 +196,7 @@ pub fn run(a: Args) -> anyhow::Result<u8> {
         }
         Command::Follow(f) => {
             let mut t = command(TaskKind::FollowBody);
-            t.pos_tolerance_m = tolerance_mm(f.tol_mm)?;
-            t.rot_tolerance_rad = tolerance_deg(f.tol_deg)?;
+            f.tolerances.apply(&mut t)?;
             if f.body.is_empty() || f.body.len() > NAME_LEN {
                 bail!(
                     "the body name must have 1 to {NAME_LEN} bytes, got `{}`",
@@ -239,8 +250,7 @@ fn tolerance_deg(deg: f64) -> anyhow::Result<f64> {
 
 fn motion_command(m: &Motion) -> anyhow::Result<TaskCommand> {
     let mut t = command(TaskKind::Reach);
-    t.pos_tolerance_m = tolerance_mm(m.tol_mm)?;
-    t.rot_tolerance_rad = tolerance_deg(m.tol_deg)?;
+    m.tolerances.apply(&mut t)?;
     if !(m.speed.is_finite() && m.speed > 0.0 && m.speed <= 1.0) {
         bail!(
             "--speed {}: allowed 0 < F ≤ 1 (a fraction of the joint speed limits)",
