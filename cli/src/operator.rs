@@ -6,15 +6,14 @@
 //! (for a protective-stop unlock it does itself over the dashboard once the controller allows it), or refused and
 //! why, with what to do about it. `urcem stop` stops the arm the same way a fault does (resume with `urcem ack`).
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use drivers::rtde::client::StateField;
+use planner::client::{self, Client};
 use shm_types::clock::monotonic_ns;
-use shm_types::ipc::{Domain, IpcError};
-use shm_types::{
-    Fault, FaultText, OperatorCommand, OperatorKind, OperatorResult, ServoState, ServoStatus,
-};
+use shm_types::ipc::Domain;
+use shm_types::{Fault, FaultText, OperatorKind, OperatorResult, ServoState, ServoStatus};
 
 /// Arguments of `urcem ack` / `urcem stop`.
 #[derive(Debug, clap::Args)]
@@ -76,71 +75,23 @@ fn run(a: Args, kind: OperatorKind) -> anyhow::Result<u8> {
     if !(a.timeout.is_finite() && a.timeout > 0.0 && a.timeout <= 3600.0) {
         bail!("--timeout {}: allowed 0 < s ≤ 3600", a.timeout);
     }
-    let domain = Domain::new(&a.domain)?;
-    let node = domain.node(&format!("urcem-operator-{}", std::process::id()))?;
-    let mut status = node.subscriber::<ServoStatus>()?;
-    let mut publisher = match node.publisher::<OperatorCommand>() {
-        Ok(p) => p,
-        Err(IpcError::PublisherExists { .. }) => bail!(
-            "another operator command (urcem ack/stop) is running in domain `{}`; try again when it is done",
-            a.domain
-        ),
-        Err(e) => return Err(e.into()),
-    };
-    // The servo publishes its status every tick: one within a second or there is no servo.
-    let t0 = Instant::now();
-    let before = loop {
-        if let Some(s) = status.latest().context("reading ServoStatus")?
-            && monotonic_ns().saturating_sub(s.header.stamp_ns) < 1_000_000_000
-        {
-            break s;
-        }
-        if t0.elapsed() > Duration::from_secs(2) {
-            bail!(
-                "no urcem-servo answering in domain `{}` (no fresh ServoStatus within 2 s)",
-                a.domain
-            );
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    };
+    let mut cl = Client::connect(&a.domain, "urcem-operator")?;
+    let before = cl.servo_status(&mut client::sleep)?;
     if !a.json {
         eprintln!("{}", describe(&before));
     }
-    let token = ((std::process::id() as u64) << 32 ^ monotonic_ns()).max(1);
-    let mut cmd = OperatorCommand {
-        kind: kind as u32,
-        token,
-        ..Default::default()
-    };
-    cmd.header.stamp_ns = monotonic_ns();
-    publisher
-        .publish(&cmd)
-        .map_err(|e| anyhow::anyhow!("publishing the operator command: {e}"))?;
-
-    let deadline = Instant::now() + Duration::from_secs_f64(a.timeout);
-    let mut last = before;
-    let mut shown: Option<(OperatorResult, u32)> = None;
-    let result = loop {
-        if let Some(s) = status.latest().context("reading ServoStatus")? {
-            last = s;
-            if s.operator_token == token {
-                let r = OperatorResult::from_u32(s.operator_result).unwrap_or(OperatorResult::None);
-                if r.is_final() {
-                    break Some(r);
-                }
-                if r == OperatorResult::Pending && shown != Some((r, s.operator_detail)) && !a.json
-                {
-                    let waits = Fault::from_u32(s.operator_detail).unwrap_or(Fault::None);
-                    eprintln!("waiting: {} ...", waiting_text(waits));
-                }
-                shown = Some((r, s.operator_detail));
+    let json = a.json;
+    let answer = cl.operator(
+        kind,
+        Duration::from_secs_f64(a.timeout),
+        &mut |waits| {
+            if !json {
+                eprintln!("waiting: {} ...", waiting_text(waits));
             }
-        }
-        if Instant::now() >= deadline {
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    };
+        },
+        &mut client::sleep,
+    )?;
+    let (result, last, token) = (answer.result, answer.last, answer.token);
     let detail = Fault::from_u32(last.operator_detail).unwrap_or(Fault::None);
     let (code, text) = match result {
         Some(OperatorResult::Accepted) => (

@@ -70,7 +70,7 @@ const BACKOFF_RESET: Duration = Duration::from_secs(60);
 /// The processes `urcem up` restarts.
 const SUPERVISED: [&str; 3] = ["urcem-planner", "urcem-mocap", "urcem-servo"];
 
-fn scene_file(name: &str) -> anyhow::Result<PathBuf> {
+pub(crate) fn scene_file(name: &str) -> anyhow::Result<PathBuf> {
     let p = std::path::Path::new(name);
     if p.extension().is_some_and(|e| e == "toml") {
         return Ok(p.to_path_buf());

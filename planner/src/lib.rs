@@ -8,6 +8,7 @@
 
 pub mod bernstein;
 pub mod cem;
+pub mod client;
 pub mod config;
 pub mod cost;
 pub mod icem;

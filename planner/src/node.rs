@@ -170,6 +170,8 @@ pub struct PlannerNode {
     brake: Option<LastPlan>,
     /// The task command the goal sequence comes from (none: the scene's own).
     task: Option<TaskId>,
+    /// The command of the current task (for the progress file).
+    task_command: Option<TaskCommand>,
     /// Progress of a task command to restore once that command arrives again ([`PlannerNode::restore`]).
     resume: Option<(TaskId, Progress)>,
     /// The task lifecycle (current task, ended ones) and its status frame.
@@ -245,6 +247,7 @@ impl PlannerNode {
             holding: false,
             brake: None,
             task: None,
+            task_command: None,
             resume: None,
             life,
             task_status,
@@ -640,6 +643,7 @@ impl PlannerNode {
         self.life.accept(t, n_goals, tol, js.header.stamp_ns);
         let id = TaskId::of(t);
         self.task = Some(id);
+        self.task_command = Some(*t);
         if let Some((_, p)) = self.resume.take_if(|(rid, _)| *rid == id) {
             tracing::info!(
                 goal = p.index,
@@ -679,6 +683,7 @@ impl PlannerNode {
         progress::Saved {
             task: self.task,
             progress: self.seq.progress(),
+            command: self.task.and(self.task_command),
         }
     }
 
@@ -690,7 +695,14 @@ impl PlannerNode {
                 self.seq.restore(saved.progress);
                 apply_target(&mut self.planner, self.seq.target());
             }
-            Some(id) => self.resume = Some((id, saved.progress)),
+            Some(id) => {
+                self.resume = Some((id, saved.progress));
+                // The command itself, when the file has it: judged and taken up at the first tick (the same
+                // command arriving from iceoryx2 as well is the same task again).
+                if let Some(t) = saved.command.filter(|t| TaskId::of(t) == id) {
+                    self.receive_task(&t);
+                }
+            }
         }
     }
 

@@ -341,6 +341,7 @@ fn goals_are_reached_in_turn_and_a_restored_node_resumes_the_sequence() {
             reached: 4,
             within: false,
         },
+        command: None,
     };
     resumed.restore(&saved);
     assert_eq!(resumed.sequencer().index(), 4);
@@ -376,6 +377,7 @@ fn a_task_command_replaces_the_goals_and_its_progress_resumes_only_for_that_comm
             reached: 1,
             within: false,
         },
+        command: None,
     };
     // The same command again (iceoryx2 hands a restarted planner the last one): the saved progress applies.
     let mut r = node(&s);
@@ -392,6 +394,35 @@ fn a_task_command_replaces_the_goals_and_its_progress_resumes_only_for_that_comm
     let mut r = node(&s);
     r.restore(&saved);
     let out = r.tick(&ready(0, T0, q0), &[], Some(&other)).unwrap();
+    assert_eq!((out.status.goal_index, out.status.goals_reached), (0, 0));
+
+    // The progress carries the command: a restarted node takes it up without anybody sending it again (the CLI that
+    // sent it has exited, and iceoryx2's copy went with its publisher).
+    let carried = n.progress();
+    assert_eq!(
+        carried.command,
+        Some(t),
+        "the accepted command is in the progress"
+    );
+    let mut r = node(&s);
+    r.restore(&progress::Saved {
+        command: Some(t),
+        ..saved
+    });
+    let out = r.tick(&ready(0, T0, q0), &[], None).unwrap();
+    assert_eq!(
+        (out.status.goal_index, out.status.goals_reached),
+        (2, 2),
+        "resumed at goal 2 from the saved command alone"
+    );
+    assert_eq!(r.task_status().current.id, t.id);
+    // A saved command that is not the saved task's is not taken up.
+    let mut r = node(&s);
+    r.restore(&progress::Saved {
+        command: Some(other),
+        ..saved
+    });
+    let out = r.tick(&ready(0, T0, q0), &[], None).unwrap();
     assert_eq!((out.status.goal_index, out.status.goals_reached), (0, 0));
 }
 

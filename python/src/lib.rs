@@ -23,6 +23,7 @@ use planner::{Method, Overrides, PlanState};
 use shm_types::{JointState, VelocitySegment};
 use sim_backend::world::{LANES, QBlock, RolloutBlock, TaskKind};
 
+pub mod live;
 pub mod velocity;
 
 create_exception!(
@@ -1241,6 +1242,7 @@ fn _urcem(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<WorldModel>()?;
     m.add_class::<Planner>()?;
     m.add_class::<Episode>()?;
+    m.add_class::<live::Controller>()?;
     m.add_function(wrap_pyfunction!(scenarios, m)?)?;
     m.add_function(wrap_pyfunction!(py_config_dir, m)?)?;
     m.add("NFREE", NFREE)?;

@@ -396,3 +396,111 @@ fn a_task_preempted_mid_motion_keeps_the_command_continuous() {
         "the true TCP at the second pose: {pe} m, {re} rad"
     );
 }
+
+/// The pid of `parent`'s child running `name` (its /proc comm, 15 bytes at most).
+fn child_pid(parent: u32, name: &str) -> Option<i32> {
+    let comm: String = name.chars().take(15).collect();
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: i32 = e.file_name().to_str()?.parse().ok()?;
+        let stat = std::fs::read_to_string(e.path().join("stat")).ok()?;
+        // pid (comm) state ppid ...
+        let (head, rest) = stat.rsplit_once(')')?;
+        let c = head.split_once('(')?.1;
+        let ppid: u32 = rest.split_whitespace().nth(1)?.parse().ok()?;
+        (ppid == parent && c == comm).then_some(pid)
+    })
+}
+
+#[test]
+fn urcem_up_restarts_a_killed_planner_and_servo_and_the_task_goes_on_to_its_pose() {
+    let scene = cell();
+    let up = Up::start("supervise", "127.78.1.3");
+    let truth = Feed::<WorldTruth>::start(&up.domain);
+    let up_pid = up.child.id();
+    let status = || json_of(&up.task(&["status", "--json"]))["current"].clone();
+    let (far, gp, gq) = pose_arg(&scene, &POSES_Q[1]);
+    let o = up.task(&["goto", "--pose", &far, "--json", "--timeout", "0"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let id = json_of(&o)["id"].clone();
+    wait_until("the arm moving", Duration::from_secs(10), || {
+        truth
+            .take()
+            .iter()
+            .any(|t| t.qd.iter().any(|v| v.abs() > 0.1))
+    });
+
+    // SIGKILL the planner mid-motion: urcem up starts it again, which takes the task up from its progress file.
+    let planner = child_pid(up_pid, "urcem-planner").expect("urcem-planner is a child of urcem up");
+    // SAFETY: kill(2) on a pid we just read as our child's child.
+    unsafe { libc::kill(planner, libc::SIGKILL) };
+    wait_until("a new urcem-planner", Duration::from_secs(20), || {
+        child_pid(up_pid, "urcem-planner").is_some_and(|p| p != planner)
+    });
+    wait_until(
+        "the restarted planner answering for the same task",
+        Duration::from_secs(30),
+        || {
+            let o = up.task(&["status", "--json"]);
+            o.status.success() && json_of(&o)["current"]["id"] == id
+        },
+    );
+
+    // SIGKILL the servo: started again, it waits for `urcem ack`, then the task goes on.
+    let servo = child_pid(up_pid, "urcem-servo").expect("urcem-servo is a child of urcem up");
+    // SAFETY: as above.
+    unsafe { libc::kill(servo, libc::SIGKILL) };
+    wait_until("a new urcem-servo", Duration::from_secs(20), || {
+        child_pid(up_pid, "urcem-servo").is_some_and(|p| p != servo)
+    });
+    let ack = || {
+        Command::new(urcem())
+            .args(["ack", "--domain", &up.domain, "--timeout", "10"])
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("running urcem ack")
+    };
+    // Ack until the new servo follows plans again (an ack before it connected finds nothing to acknowledge).
+    let servo_status = Feed::<ServoStatus>::start(&up.domain);
+    wait_until(
+        "`urcem ack` to bring the restarted servo to Following",
+        Duration::from_secs(60),
+        || {
+            let following = |s: &ServoStatus| s.state == shm_types::ServoState::Following as u32;
+            if servo_status.take().last().is_some_and(following) {
+                return true;
+            }
+            let _ = ack();
+            false
+        },
+    );
+    let mut last = serde_json::Value::Null;
+    wait_until("the task reached", Duration::from_secs(60), || {
+        last = status();
+        last["id"] == id && last["state"] == "reached"
+    });
+    // The truth agrees, and nothing touched anything through both kills.
+    let frames = truth.take();
+    assert!(
+        frames.iter().all(|t| t.contact == 0),
+        "a contact in the truth during the kills"
+    );
+    // The true TCP at the pose to the task's tolerances (it settles within a second of the claim).
+    let mut err = (f64::NAN, f64::NAN);
+    wait_until(
+        "the true TCP at the pose after both restarts",
+        Duration::from_secs(3),
+        || {
+            let Some(t) = truth.take().last().copied() else {
+                return false;
+            };
+            let (p, r) = true_pose(&scene, &t);
+            err = pose_errors(p, r, gp, gq);
+            err.0 <= 0.001 && err.1 <= 0.02
+        },
+    );
+    eprintln!(
+        "after both kills: {last}; truth {:.3} mm {:.4} rad",
+        err.0 * 1e3,
+        err.1
+    );
+}

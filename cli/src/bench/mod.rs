@@ -11,6 +11,7 @@ mod reaction;
 mod reaction_truth;
 mod servo;
 pub mod stats;
+mod task;
 
 /// Which benchmark to run.
 #[derive(Debug, clap::Args)]
@@ -40,6 +41,8 @@ enum Which {
     /// Goal precision per scene and seed: the truth's final pose error at tight tolerances, time to goal against
     /// the old tolerances.
     Precision(precision::Args),
+    /// Task round trip on `urcem up --sim`: a published task to the first servo command of it (p50/p99/max).
+    Task(task::Args),
 }
 
 pub fn run(args: Args) -> anyhow::Result<u8> {
@@ -53,5 +56,6 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         Which::Compare(a) => compare::run(a),
         Which::Faults(a) => faults::run(a),
         Which::Precision(a) => precision::run(a),
+        Which::Task(a) => task::run(a),
     }
 }

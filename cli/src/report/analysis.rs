@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use serde::Serialize;
 use shm_types::{
     Frame, JointState, MocapFrame, MocapStatus, PlannerStatus, ServoState, ServoStatus,
-    VelocitySegment, WorldTruth,
+    TaskOutcome, TaskStatus, VelocitySegment, WorldTruth,
 };
 use sim_backend::world::{Robot, Scene};
 
@@ -216,6 +216,12 @@ pub struct Summary {
     pub collisions: Option<u64>,
     /// The recorder's own statistics (messages written, dropped per topic), if the file was finalised.
     pub recorder: BTreeMap<String, String>,
+    /// Every task the planner answered (`/urcem/status/task`), in the order it took them, each as it was last
+    /// seen: the outcome of `urcem task --json`, plus `started_s` since the start of the recording.
+    pub tasks: Vec<serde_json::Value>,
+    /// The same tasks for people (`urcem task` lines, with their start).
+    #[serde(skip)]
+    pub task_lines: Vec<String>,
 }
 
 /// Time series for the plots (t in s since the start of the recording).
@@ -246,6 +252,32 @@ fn decode_all<F: Frame>(rec: &Recording) -> Vec<F> {
     rec.topic(&topic)
         .filter_map(|m| from_bytes::<F>(&m.data).ok())
         .collect()
+}
+
+/// The tasks of the recording: each id's last published outcome (current or ended), by start.
+fn tasks(rec: &Recording, secs: &dyn Fn(u64) -> f64) -> (Vec<serde_json::Value>, Vec<String>) {
+    let mut last: HashMap<u64, TaskOutcome> = HashMap::new();
+    for st in decode_all::<TaskStatus>(rec) {
+        for o in std::iter::once(&st.current).chain(st.recent()) {
+            if o.id != 0 {
+                last.insert(o.id, *o);
+            }
+        }
+    }
+    let mut v: Vec<TaskOutcome> = last.into_values().collect();
+    v.sort_by_key(|o| (o.started_ns, o.id));
+    v.iter()
+        .map(|o| {
+            let mut j = planner::client::outcome_json(o);
+            j["started_s"] = serde_json::json!(secs(o.started_ns));
+            let line = format!(
+                "at {:>7.2} s {}",
+                secs(o.started_ns),
+                crate::task::outcome_line(o)
+            );
+            (j, line)
+        })
+        .unzip()
 }
 
 fn servo_state_name(v: u32) -> String {
@@ -532,6 +564,7 @@ pub fn analyze(
         rb.tracking_err_rad = Stat::of(&errs);
         s.robot = Some(rb);
     }
+    (s.tasks, s.task_lines) = tasks(rec, &secs);
     if let Some(sc) = scene {
         series.goals_xy = sc
             .task

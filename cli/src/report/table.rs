@@ -134,6 +134,12 @@ pub fn print_table(s: &Summary) {
              mesh clearance unknown"
         ),
     }
+    if !s.task_lines.is_empty() {
+        println!("tasks     {} answered", s.task_lines.len());
+        for l in &s.task_lines {
+            println!("          {l}");
+        }
+    }
     let dropped: Vec<String> = s
         .recorder
         .iter()

@@ -49,12 +49,15 @@ impl TaskId {
 }
 
 /// What the file keeps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Saved {
     /// The task command the goals came from; none for the scene's own goals.
     pub task: Option<TaskId>,
     /// Where the sequence stands.
     pub progress: Progress,
+    /// That task command itself: a restarted planner takes it up again (the program that sent it may be gone, and
+    /// with its publisher iceoryx2's copy of it).
+    pub command: Option<TaskCommand>,
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -66,6 +69,79 @@ struct FileContent {
     #[serde(default)]
     task: Option<TaskId>,
     progress: Progress,
+    #[serde(default)]
+    command: Option<SavedCommand>,
+}
+
+/// A [`TaskCommand`] in the file: every field but the header's sequence bookkeeping.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SavedCommand {
+    stamp_ns: u64,
+    id: u64,
+    kind: u32,
+    targets: Vec<[f64; 7]>,
+    weights: [f64; 3],
+    body_id: i32,
+    body_name: String,
+    flags: u32,
+    pos_tolerance_m: f64,
+    rot_tolerance_rad: f64,
+    speed: f64,
+    timeout_s: f64,
+    offset: [f64; 7],
+}
+
+impl SavedCommand {
+    fn of(t: &TaskCommand) -> Self {
+        Self {
+            stamp_ns: t.header.stamp_ns,
+            id: t.id,
+            kind: t.kind,
+            targets: t.targets().to_vec(),
+            weights: t.weights,
+            body_id: t.body_id,
+            body_name: t.body_name_str().to_string(),
+            flags: t.flags,
+            pos_tolerance_m: t.pos_tolerance_m,
+            rot_tolerance_rad: t.rot_tolerance_rad,
+            speed: t.speed,
+            timeout_s: t.timeout_s,
+            offset: t.offset,
+        }
+    }
+
+    /// The command, or what is wrong with the saved one (the planner judges its values again when it takes it up).
+    fn command(&self) -> Result<TaskCommand, String> {
+        if self.targets.len() > shm_types::MAX_TARGETS {
+            return Err(format!(
+                "command: {} targets (at most {})",
+                self.targets.len(),
+                shm_types::MAX_TARGETS
+            ));
+        }
+        if self.body_name.len() > shm_types::NAME_LEN {
+            return Err(format!("command: body name `{}` too long", self.body_name));
+        }
+        let mut t = TaskCommand {
+            kind: self.kind,
+            n_targets: self.targets.len() as u32,
+            weights: self.weights,
+            body_id: self.body_id,
+            flags: self.flags,
+            id: self.id,
+            pos_tolerance_m: self.pos_tolerance_m,
+            rot_tolerance_rad: self.rot_tolerance_rad,
+            speed: self.speed,
+            timeout_s: self.timeout_s,
+            offset: self.offset,
+            body_name: shm_types::name_to_bytes(&self.body_name),
+            ..Default::default()
+        };
+        t.header.stamp_ns = self.stamp_ns;
+        t.targets[..self.targets.len()].copy_from_slice(&self.targets);
+        Ok(t)
+    }
 }
 
 /// A progress file that cannot be used.
@@ -176,9 +252,16 @@ impl ProgressFile {
                 c.scene, c.scene_hash, self.scene, self.scene_hash
             )));
         }
+        let command = c
+            .command
+            .as_ref()
+            .map(SavedCommand::command)
+            .transpose()
+            .map_err(invalid)?;
         Ok(Some(Saved {
             task: c.task,
             progress: c.progress,
+            command,
         }))
     }
 
@@ -190,6 +273,7 @@ impl ProgressFile {
             scene_hash: self.scene_hash.clone(),
             task: s.task,
             progress: s.progress,
+            command: s.command.as_ref().map(SavedCommand::of),
         };
         let text = toml::to_string(&c).map_err(|e| ProgressError::Invalid {
             file: self.path.clone(),
@@ -270,9 +354,35 @@ mod tests {
                 reached: 2,
                 within: false,
             },
+            command: None,
         };
         f.store(&saved).unwrap();
         assert_eq!(f.load().unwrap(), Some(saved));
+        // With the task's command: every field comes back.
+        let mut t = TaskCommand {
+            kind: shm_types::TaskKind::FollowBody as u32,
+            n_targets: 2,
+            id: 0x1234,
+            pos_tolerance_m: 0.002,
+            rot_tolerance_rad: 0.05,
+            speed: 1.0,
+            timeout_s: 30.0,
+            offset: [0.0, 0.0, 0.1, 1.0, 0.0, 0.0, 0.0],
+            body_name: shm_types::name_to_bytes("target"),
+            weights: [1.0, 2.0, 3.0],
+            flags: 1,
+            body_id: -1,
+            ..Default::default()
+        };
+        t.header.stamp_ns = 99;
+        t.targets[0] = [0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0];
+        t.targets[1] = [0.4, 0.5, 0.6, 0.0, 1.0, 0.0, 0.0];
+        let with = Saved {
+            command: Some(t),
+            ..saved
+        };
+        f.store(&with).unwrap();
+        assert_eq!(f.load().unwrap(), Some(with));
         let name = f.path().file_name().unwrap().to_string_lossy().to_string();
         assert!(
             name.starts_with("progress-collision_avoidance-") && name.ends_with(".toml"),

@@ -104,6 +104,18 @@ pub fn speed(t: &TaskCommand) -> Result<f64, Rejection> {
             ),
         ));
     }
+    // Not applied yet: the planner's limits-for-all-t window takes the scene's joint speed limits, and a lower cap
+    // than the arm's current speed has no feasible window; a slower task is refused rather than run at full speed.
+    if s < 1.0 {
+        return Err(Rejection::new(
+            TaskReason::SpeedOutOfRange,
+            0,
+            format!(
+                "speed {s}: speed scaling below 1 is not implemented yet (the planner plans at the scene's joint \
+                 speed limits, `[planner] v_max`); send speed 1"
+            ),
+        ));
+    }
     Ok(s)
 }
 
