@@ -46,6 +46,15 @@ pub const SCENARIOS: [&str; 5] = [
     "reaction",
 ];
 
+/// The real-time scheduling a stack gets: what this process may give it, or off on request.
+pub fn realtime(off: bool) -> procs::Realtime {
+    if off {
+        procs::Realtime::off("--no-realtime")
+    } else {
+        procs::Realtime::probe()
+    }
+}
+
 /// Arguments of `urcem demo`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -70,6 +79,10 @@ pub struct Args {
     /// Do not record the run to MCAP.
     #[arg(long)]
     pub no_record: bool,
+    /// Run the servo, planner and urcem-sim on the default scheduler even where real-time scheduling is permitted
+    /// (by default, as root or with CAP_SYS_NICE: servo loop SCHED_FIFO 80, planner and urcem-sim nice -5).
+    #[arg(long)]
+    pub no_realtime: bool,
     /// Fault injection for tests: kill urcem-planner after this many seconds (SIGKILL) ...
     #[arg(long, hide = true)]
     pub kill_planner_at: Option<f64>,
@@ -166,7 +179,9 @@ pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
         record: !args.no_record,
         withhold_truth: args.withhold_truth,
         sim_fault_port: args.sim_fault_port,
+        realtime: realtime(args.no_realtime),
     })?;
+    eprintln!("{}", stack.realtime.describe());
 
     let t0_ns = monotonic_ns();
     let started = Instant::now();

@@ -49,6 +49,10 @@ pub struct Args {
     /// No status line (log lines only).
     #[arg(long)]
     pub quiet: bool,
+    /// Run the servo, planner and urcem-sim on the default scheduler even where real-time scheduling is permitted
+    /// (by default, as root or with CAP_SYS_NICE: servo loop SCHED_FIFO 80, planner and urcem-sim nice -5).
+    #[arg(long)]
+    pub no_realtime: bool,
 }
 
 /// Restart backoff of a supervised process.
@@ -121,7 +125,10 @@ pub fn run(a: Args) -> anyhow::Result<u8> {
         record: !a.no_record,
         withhold_truth: false,
         sim_fault_port: None,
+        realtime: crate::demo::realtime(a.no_realtime),
     })?;
+    eprintln!("urcem up: {}", stack.realtime.describe());
+    let rt_off = stack.realtime.why_not.is_some();
     let node = domain.node(&format!("urcem-up-{}", std::process::id()))?;
     let mut servo = node.subscriber::<ServoStatus>()?;
     let mut planner = node.subscriber::<PlannerStatus>()?;
@@ -212,13 +219,14 @@ pub fn run(a: Args) -> anyhow::Result<u8> {
             next_line += Duration::from_secs(1);
             if !a.quiet {
                 println!(
-                    "{}",
+                    "{}{}",
                     status_line(
                         s_servo.as_ref(),
                         s_planner.as_ref(),
                         s_task.as_ref(),
                         s_truth.as_ref()
-                    )
+                    ),
+                    if rt_off { " | rt off" } else { "" }
                 );
                 std::io::stdout().flush()?;
             }

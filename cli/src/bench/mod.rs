@@ -4,6 +4,7 @@ mod compare;
 mod episode;
 mod faults;
 mod ipc;
+mod load;
 mod mocap;
 mod planner;
 mod precision;
@@ -43,6 +44,9 @@ enum Which {
     Precision(precision::Args),
     /// Task round trip on `urcem up --sim`: a published task to the first servo command of it (p50/p99/max).
     Task(task::Args),
+    /// `urcem demo` beside busy loops, with and without the stack's real-time scheduling: servo period error p99,
+    /// overruns, planner tick p99 per run.
+    Load(load::Args),
 }
 
 pub fn run(args: Args) -> anyhow::Result<u8> {
@@ -57,5 +61,6 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         Which::Faults(a) => faults::run(a),
         Which::Precision(a) => precision::run(a),
         Which::Task(a) => task::run(a),
+        Which::Load(a) => load::run(a),
     }
 }

@@ -180,6 +180,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             kill_mocap_at: None,
             withhold_truth: false,
             sim_fault_port: None,
+            no_realtime: false,
         };
         let stop = Arc::new(AtomicBool::new(false));
         let observer = reaction_truth::spawn(demo::domain_name(), scene.clone(), stop.clone())?;

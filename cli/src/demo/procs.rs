@@ -187,12 +187,50 @@ fn spawn_with_env(
     start: u32,
     env: &[(&str, String)],
 ) -> anyhow::Result<Proc> {
+    spawn_full(name, bin, args, log_dir, start, env, 0)
+}
+
+/// Start number `start` of process `name` at nice value `nice` (0: inherited), set in the child before exec so every
+/// thread it makes inherits it (a negative value needs root or CAP_SYS_NICE: see [`Realtime::probe`]).
+pub fn spawn_niced(
+    name: &'static str,
+    bin: &Path,
+    args: &[String],
+    log_dir: &Path,
+    start: u32,
+    nice: i32,
+) -> anyhow::Result<Proc> {
+    spawn_full(name, bin, args, log_dir, start, &[], nice)
+}
+
+fn spawn_full(
+    name: &'static str,
+    bin: &Path,
+    args: &[String],
+    log_dir: &Path,
+    start: u32,
+    env: &[(&str, String)],
+    nice: i32,
+) -> anyhow::Result<Proc> {
     let log = log_path(log_dir, name, start);
     let file =
         std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
     let out = file.try_clone()?;
     let mut cmd = Command::new(bin);
     shm_types::signals::die_with_parent(&mut cmd, libc::SIGTERM);
+    if nice != 0 {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: runs in the forked child before exec; setpriority(2) is an async-signal-safe system call and the
+        // error is built from the raw errno without allocating.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
     let child = cmd
         .args(args)
         .stdin(Stdio::null())
@@ -234,4 +272,88 @@ pub fn wait_for_port(
         proc.name,
         proc.log.display()
     )
+}
+
+/// Whether this process may give the stack real-time scheduling (root, or CAP_SYS_NICE, or an RLIMIT_RTPRIO that
+/// covers the servo's priority), and what the stack then uses: the servo's loop thread SCHED_FIFO at
+/// [`Realtime::SERVO_FIFO`] (config/servo.toml's value), the planner and urcem-sim at nice [`Realtime::NICE`], so
+/// that busy neighbours do not delay the 125 Hz loop or the plans it follows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Realtime {
+    /// SCHED_FIFO priority of the servo's loop thread (0: the default scheduler).
+    pub servo_fifo: i32,
+    /// Nice value of the planner and urcem-sim (0: inherited).
+    pub nice: i32,
+    /// Why not, when it is off.
+    pub why_not: Option<&'static str>,
+}
+
+impl Realtime {
+    /// The servo's SCHED_FIFO priority when permitted.
+    pub const SERVO_FIFO: i32 = 80;
+    /// The planner's and urcem-sim's nice value when permitted.
+    pub const NICE: i32 = -5;
+
+    /// Off on request.
+    pub fn off(why: &'static str) -> Self {
+        Self {
+            servo_fifo: 0,
+            nice: 0,
+            why_not: Some(why),
+        }
+    }
+
+    /// What this process may do.
+    pub fn probe() -> Self {
+        let cap_sys_nice = std::fs::read_to_string("/proc/self/status")
+            .ok()
+            .and_then(|s| {
+                let line = s.lines().find(|l| l.starts_with("CapEff:"))?;
+                u64::from_str_radix(line["CapEff:".len()..].trim(), 16).ok()
+            })
+            .is_some_and(|caps| caps & (1 << 23) != 0);
+        let rlimit = |res| {
+            let mut r = libc::rlimit {
+                rlim_cur: 0,
+                rlim_max: 0,
+            };
+            // SAFETY: getrlimit(2) writes the struct we pass.
+            (unsafe { libc::getrlimit(res, &mut r) } == 0).then_some(r.rlim_cur)
+        };
+        if cap_sys_nice {
+            return Self {
+                servo_fifo: Self::SERVO_FIFO,
+                nice: Self::NICE,
+                why_not: None,
+            };
+        }
+        let rtprio = rlimit(libc::RLIMIT_RTPRIO).unwrap_or(0);
+        // RLIMIT_NICE: the lowest nice allowed is 20 - rlim_cur.
+        let nice_floor = 20 - rlimit(libc::RLIMIT_NICE).unwrap_or(0).min(40) as i32;
+        if rtprio >= Self::SERVO_FIFO as u64 {
+            return Self {
+                servo_fifo: Self::SERVO_FIFO,
+                nice: if nice_floor <= Self::NICE {
+                    Self::NICE
+                } else {
+                    0
+                },
+                why_not: None,
+            };
+        }
+        Self::off("not permitted (needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO of 80)")
+    }
+
+    /// One line for people.
+    pub fn describe(&self) -> String {
+        match self.why_not {
+            Some(why) => format!(
+                "real-time scheduling off: {why}; the servo and the planner share the default scheduler with everything else"
+            ),
+            None => format!(
+                "real-time scheduling: servo loop SCHED_FIFO {}, planner and urcem-sim nice {}",
+                self.servo_fifo, self.nice
+            ),
+        }
+    }
 }

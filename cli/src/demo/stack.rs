@@ -9,7 +9,7 @@ use std::time::Duration;
 use anyhow::Context;
 use sim_backend::world::Scene;
 
-use super::procs::{self, Proc, binary, spawn, spawn_nth, spawn_ready, wait_for_port};
+use super::procs::{self, Proc, binary, spawn, spawn_niced, spawn_ready, wait_for_port};
 use super::scenario::Scenario;
 
 /// Rollout threads of the demo's urcem-planner (the machine's two cores).
@@ -48,6 +48,8 @@ pub struct Launch<'a> {
     pub withhold_truth: bool,
     /// Fault injection: open urcem-sim's fault port.
     pub sim_fault_port: Option<u16>,
+    /// Real-time scheduling of the servo, planner and urcem-sim ([`procs::Realtime::probe`], or off).
+    pub realtime: procs::Realtime,
 }
 
 /// The running processes of a demo.
@@ -59,6 +61,8 @@ pub struct Stack {
     specs: Vec<(&'static str, PathBuf, Vec<String>)>,
     /// The servo's tick period (its config's), ns.
     pub servo_period_ns: u64,
+    /// The real-time scheduling the stack runs with.
+    pub realtime: procs::Realtime,
 }
 
 fn write_config(path: &Path, table: &toml::Table) -> anyhow::Result<()> {
@@ -88,6 +92,14 @@ fn write_configs(l: &Launch<'_>) -> anyhow::Result<u64> {
     let mut servo = load_table(&cfg_dir.join("servo-sim.toml"))?;
     set(&mut servo, "robot", "host", l.addr.to_string().into());
     set(&mut servo, "ipc", "domain", l.domain.into());
+    if l.realtime.servo_fifo > 0 {
+        set(
+            &mut servo,
+            "realtime",
+            "fifo_priority",
+            i64::from(l.realtime.servo_fifo).into(),
+        );
+    }
     write_config(&out.join("servo.toml"), &servo)?;
     // A servo started again after it died waits for `urcem ack` (`urcem up`'s supervisor), as on the robot PC.
     set(&mut servo, "safety", "ack_at_start", true.into());
@@ -139,6 +151,7 @@ impl Stack {
             out: out.to_path_buf(),
             specs: vec![("urcem-planner", binary("urcem-planner")?, planner_args)],
             servo_period_ns,
+            realtime: l.realtime,
         };
         let sim_bin = binary("urcem-sim")?;
         let mut sim_args = vec![
@@ -171,9 +184,14 @@ impl Stack {
         } else {
             sim_args.push(s("--no-natnet"));
         }
-        stack
-            .procs
-            .push(spawn("urcem-sim", &sim_bin, &sim_args, out)?);
+        stack.procs.push(spawn_niced(
+            "urcem-sim",
+            &sim_bin,
+            &sim_args,
+            out,
+            1,
+            l.realtime.nice,
+        )?);
         {
             let sim = stack.get("urcem-sim").context("sim")?;
             for port in [30004, 29999] {
@@ -225,7 +243,7 @@ impl Stack {
         stack.specs.push(("urcem-servo", servo_bin, restart_args));
         if l.scenario.planner {
             let (name, bin, args) = &stack.specs[0];
-            let p = spawn(name, bin, args, out)?;
+            let p = spawn_niced(name, bin, args, out, 1, l.realtime.nice)?;
             stack.procs.push(p);
         }
         Ok(stack)
@@ -241,7 +259,12 @@ impl Stack {
             .cloned()
             .with_context(|| format!("{name} cannot be restarted"))?;
         self.procs.retain(|p| p.name != name);
-        let p = spawn_nth(n, &bin, &args, &self.out, start)?;
+        let nice = if n == "urcem-planner" {
+            self.realtime.nice
+        } else {
+            0
+        };
+        let p = spawn_niced(n, &bin, &args, &self.out, start, nice)?;
         self.procs.push(p);
         Ok(())
     }
