@@ -12,6 +12,28 @@ pub type Rot = [[f32; 3]; 3];
 /// Kernel form of an obstacle swept by `delta` (f32): a sphere becomes the capsule of its path (exact); a box or a
 /// capsule is moved by half the sweep and inflated by half its length (a superset of the swept volume); a plane's
 /// half-space grows by the sweep's component along its normal (exact).
+/// `k` grown by `g` (m) in every direction.
+fn grown(k: ObsK, g: f32) -> ObsK {
+    if g == 0.0 {
+        return k;
+    }
+    match k {
+        ObsK::Sphere { c, r } => ObsK::Sphere { c, r: r + g },
+        ObsK::Box { c, rt, h, inflate } => ObsK::Box {
+            c,
+            rt,
+            h,
+            inflate: inflate + g,
+        },
+        ObsK::Capsule { a, b, r } => ObsK::Capsule { a, b, r: r + g },
+        ObsK::Plane { n, d, inflate } => ObsK::Plane {
+            n,
+            d,
+            inflate: inflate + g,
+        },
+    }
+}
+
 fn swept(k: ObsK, delta: [f32; 3]) -> ObsK {
     let len = (delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]).sqrt();
     let half = delta.map(|d| 0.5 * d);
@@ -350,7 +372,7 @@ fn rollout_impl(wm: &WorldModel, q: &QBlock, out: &mut RolloutBlock) {
         for (slot, o) in obs.iter_mut().zip(&wm.obstacles) {
             *slot = match o.motion {
                 None => o.k,
-                Some(m) => swept(o.k, v_f32(m.displacement(s))),
+                Some(m) => grown(swept(o.k, v_f32(m.displacement(s))), m.growth(s) as f32),
             };
         }
 

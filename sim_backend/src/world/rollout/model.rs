@@ -110,10 +110,12 @@ pub(super) struct ObsState {
 }
 
 /// A predicted constant-velocity motion of an obstacle over the rollout: at step `s` the obstacle may be anywhere
-/// between its pose and its pose translated by `v·(t_first + s·dt)`.
+/// between its pose and its pose translated by `v·(t_first + s·dt)`, grown by `grow·(t_first + s·dt)` (the
+/// reachable set of a body whose mocap stream is lost: [`WorldModel::set_obstacle_reach`]; 0 for a tracked one).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(super) struct ObsMotion {
     pub(super) v: DVec3,
+    pub(super) grow: f64,
     pub(super) t_first: f64,
     pub(super) dt: f64,
 }
@@ -121,6 +123,11 @@ pub(super) struct ObsMotion {
 impl ObsMotion {
     pub(super) fn displacement(&self, step: usize) -> DVec3 {
         self.v * (self.t_first + step as f64 * self.dt)
+    }
+
+    /// How much the obstacle has grown at step `step`, m.
+    pub(super) fn growth(&self, step: usize) -> f64 {
+        self.grow * (self.t_first + step as f64 * self.dt)
     }
 }
 
@@ -499,7 +506,41 @@ impl WorldModel {
         if idx >= self.obstacles.len() || !ok {
             return false;
         }
-        self.obstacles[idx].motion = (v != DVec3::ZERO).then_some(ObsMotion { v, t_first, dt });
+        self.obstacles[idx].motion = (v != DVec3::ZERO).then_some(ObsMotion {
+            v,
+            grow: 0.0,
+            t_first,
+            dt,
+        });
+        true
+    }
+
+    /// Makes obstacle `idx` the set of where a body may be whose mocap stream was lost `t_first − dt` seconds before
+    /// the rollout's start: rollout step `s` (t = t_first + s·dt seconds after the last sample) sees the obstacle
+    /// swept from its last pose along its last velocity estimate `v` (m/s) to `v·t`, and grown by `grow·t` (m/s,
+    /// the speed bound of a body of unknown motion) in every direction. Returns false (and changes nothing) for an
+    /// unknown index, non-finite values or negative times and rates.
+    pub fn set_obstacle_reach(
+        &mut self,
+        idx: usize,
+        v: DVec3,
+        grow: f64,
+        t_first: f64,
+        dt: f64,
+    ) -> bool {
+        let ok = v.is_finite()
+            && [grow, t_first, dt]
+                .iter()
+                .all(|x| x.is_finite() && *x >= 0.0);
+        if idx >= self.obstacles.len() || !ok {
+            return false;
+        }
+        self.obstacles[idx].motion = Some(ObsMotion {
+            v,
+            grow,
+            t_first,
+            dt,
+        });
         true
     }
 

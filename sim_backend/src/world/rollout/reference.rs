@@ -55,7 +55,8 @@ impl WorldModel {
                             let o = &self.obstacles[obstacle];
                             let cap = &k.capsules[capsule];
                             let delta = o.motion.map_or(DVec3::ZERO, |m| m.displacement(s));
-                            reference_obstacle_distance(cap, o, delta) - self.inflation(o)
+                            let grown = o.motion.map_or(0.0, |m| m.growth(s));
+                            reference_obstacle_distance(cap, o, delta) - self.inflation(o) - grown
                         }
                         PairKind::RobotPushable { capsule, pushable } => geometry::capsule_sphere(
                             &k.capsules[capsule],
