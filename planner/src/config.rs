@@ -34,6 +34,16 @@ pub struct PlannerConfig {
     /// An obstacle whose mocap body has not been valid for this long is treated as invalid (inflated), ms.
     #[serde(default = "default_mocap_timeout_ms")]
     pub mocap_timeout_ms: f64,
+    /// The speed bound of a tracked body whose mocap stream is lost, m/s (0.1..=10): the planner keeps the body as
+    /// its last pose swept along its last velocity estimate (capped at this) and grown at this speed since its
+    /// last sample, and moves the arm out of that set. Default 1.6 m/s: ISO 13855's approach speed for bodies of
+    /// unknown kind (a walking person). See docs/operations.md, "Mocap loss".
+    #[serde(default = "default_loss_speed_max")]
+    pub mocap_loss_speed_max: f64,
+    /// How long after a lost body's last sample its set is planned around, ms (0..=10000); past it the arm is
+    /// braked to rest and held until the body returns. 0: every loss is an immediate stop.
+    #[serde(default = "default_loss_evade_ms")]
+    pub mocap_loss_evade_ms: f64,
     /// Advance through the scene's goal sequence when a goal is reached.
     #[serde(default = "default_true")]
     pub advance_goals: bool,
@@ -84,6 +94,12 @@ fn default_stale_ms() -> f64 {
 }
 fn default_mocap_timeout_ms() -> f64 {
     NodeConfig::default().mocap_timeout_ns as f64 * 1e-6
+}
+fn default_loss_speed_max() -> f64 {
+    crate::node::LossRule::default().speed_max
+}
+fn default_loss_evade_ms() -> f64 {
+    crate::node::LossRule::default().evade_ns as f64 * 1e-6
 }
 fn default_true() -> bool {
     true
@@ -139,6 +155,8 @@ impl PlannerConfig {
         range("lead_ms", self.lead_ms, 0.0, 100.0)?;
         range("stale_state_ms", self.stale_state_ms, 1.0, 1000.0)?;
         range("mocap_timeout_ms", self.mocap_timeout_ms, 1.0, 10_000.0)?;
+        range("mocap_loss_speed_max", self.mocap_loss_speed_max, 0.1, 10.0)?;
+        range("mocap_loss_evade_ms", self.mocap_loss_evade_ms, 0.0, 10_000.0)?;
         range(
             "obstacle_velocity_tau_ms",
             self.obstacle_velocity_tau_ms,
@@ -175,6 +193,8 @@ impl PlannerConfig {
             lead_ms: default_lead_ms(),
             stale_state_ms: default_stale_ms(),
             mocap_timeout_ms: default_mocap_timeout_ms(),
+            mocap_loss_speed_max: default_loss_speed_max(),
+            mocap_loss_evade_ms: default_loss_evade_ms(),
             advance_goals: true,
             segment_points: default_segment_points(),
             predict_obstacles: true,
@@ -194,6 +214,10 @@ impl PlannerConfig {
             advance_goals: self.advance_goals,
             segment_points: self.segment_points,
             prediction: self.prediction(),
+            mocap_loss: crate::node::LossRule {
+                speed_max: self.mocap_loss_speed_max,
+                evade_ns: (self.mocap_loss_evade_ms * 1e6).round() as u64,
+            },
             overrides: crate::Overrides {
                 seed: self.seed,
                 ..Default::default()
@@ -235,6 +259,25 @@ mod tests {
         assert_eq!(e.key.as_deref(), Some("threds"));
         assert!(e.allowed.as_deref().unwrap().contains("`threads`"), "{e:?}");
         assert_eq!((e.line, e.column), (Some(2), Some(1)));
+
+        // The lost-body speed bound (ISO 13855's 1.6 m/s by default) is range checked and named.
+        for v in ["0.0", "50.0", "nan"] {
+            let p = write("loss.toml", &format!("scene = \"s.toml\"\nmocap_loss_speed_max = {v}\n"));
+            let e = PlannerConfig::load(&p).unwrap_err();
+            assert_eq!(e.kind, ConfigErrorKind::Value, "{v}: {e}");
+            assert_eq!(e.key.as_deref(), Some("mocap_loss_speed_max"), "{v}: {e}");
+            assert!(e.to_string().contains("mocap_loss_speed_max"), "{e}");
+        }
+        let p = write("evade.toml", "scene = \"s.toml\"\nmocap_loss_evade_ms = -1.0\n");
+        let e = PlannerConfig::load(&p).unwrap_err();
+        assert_eq!(e.key.as_deref(), Some("mocap_loss_evade_ms"), "{e}");
+        let p = write("loss-ok.toml", "scene = \"s.toml\"\nmocap_loss_speed_max = 2.5\n");
+        let c = PlannerConfig::load(&p).unwrap();
+        assert_eq!(c.node_config().mocap_loss.speed_max, 2.5);
+        assert_eq!(
+            PlannerConfig::for_scene(Path::new("s.toml")).node_config().mocap_loss,
+            crate::node::LossRule::default()
+        );
 
         let e = PlannerConfig::load(Path::new("/nonexistent/planner.toml")).unwrap_err();
         assert_eq!(e.kind, ConfigErrorKind::Read);

@@ -18,9 +18,14 @@
 //! 4. the goal sequencer checks the measured TCP pose against the current goal (reached at the goal's tolerances);
 //! 5. the plan starts from the state the arm will have when the segment takes effect, `stamp + lead_ns`, on the
 //!    last segment (continuous commands: ARCHITECTURE.md, "The planner process");
-//! 6. with any tracked obstacle lost the arm is brought to rest and held: the segment is the braking trajectory from
-//!    that state (within the limits, ending at rest; at rest it holds the position), not a plan, until fresh data of
-//!    every lost body returns. Otherwise one warm-started CEM tick plans around the obstacles' predicted motion.
+//! 6. with a tracked obstacle lost that had been seen, the world model holds it as the set of where it can be (its
+//!    last pose swept along its last velocity estimate and grown at [`LossRule::speed_max`] since its last sample,
+//!    [`mocap::MocapLinks::predict`]) and the arm keeps planning out of that set ([`SegmentKind::MocapEvade`]),
+//!    until the braking trajectory from the state at effect stays clear of every lost body's set until the arm is
+//!    at rest (or a lost body was never seen, or is lost past [`LossRule::evade_ns`]): from then on the arm is
+//!    brought to rest and held: the segment is that braking trajectory (within the limits, ending at rest; at rest
+//!    it holds the position), not a plan, until fresh data of every lost body returns. Otherwise one warm-started
+//!    CEM tick plans around the obstacles' predicted motion.
 //!
 //! The node numbers its segments (`header.seq` from 0) and recognises its own segment in
 //! `JointState::segment_seq`; a runner publishes them as they are (`Publisher::publish_raw`).
@@ -37,11 +42,12 @@ use shm_types::{
     Frame, JointState, MocapFrame, PlannerStatus, ServoState, TaskCommand, TaskKind, TaskState,
     TaskStatus, VelocitySegment, cost_term,
 };
-use sim_backend::world::{Goal, Scene};
+use sim_backend::world::{Goal, LANES, PairKind, QBlock, RolloutBlock, Scene};
 
 use crate::bernstein::{self, DOF, NC, StartState, Window};
 use crate::prediction::Prediction;
 use crate::{Overrides, PlanState, Planner, PlannerError};
+pub use mocap::LossRule;
 use mocap::MocapLinks;
 use progress::TaskId;
 use task::{Progress, Sequencer, Target};
@@ -67,6 +73,8 @@ pub struct NodeConfig {
     pub segment_points: usize,
     /// Obstacle velocity estimation and prediction.
     pub prediction: Prediction,
+    /// What a lost tracked body may do (its speed bound, how long its set is planned around).
+    pub mocap_loss: LossRule,
     /// Overrides of the scene's planner parameters (seed, batch, ...).
     pub overrides: Overrides,
 }
@@ -89,6 +97,7 @@ impl Default for NodeConfig {
             advance_goals: true,
             segment_points: 41,
             prediction: Prediction::default(),
+            mocap_loss: LossRule::default(),
             overrides: Overrides::default(),
         }
     }
@@ -101,6 +110,9 @@ pub enum SegmentKind {
     Plan,
     /// Braking to rest and holding there: a tracked obstacle's mocap stream is lost.
     MocapLost,
+    /// A plan of the CEM out of the set of where a lost tracked body can be (the braking trajectory would not
+    /// bring the arm to rest before that set reaches it).
+    MocapEvade,
 }
 
 /// What one tick produced.
@@ -164,8 +176,12 @@ pub struct PlannerNode {
     status: PlannerStatus,
     /// Status slot of each of the planner's cost terms.
     term_slots: Vec<Option<usize>>,
-    /// Bringing the arm to rest because mocap is lost.
+    /// Bringing the arm to rest because mocap is lost (latched until every lost body is back).
     holding: bool,
+    /// Some tracked body was lost at the last tick (planned around or braked for).
+    lost: bool,
+    /// Scratch of the check whether a stop is clear of the lost bodies' sets (one planner grid, lane 0 used).
+    stop_probe: Box<(QBlock, RolloutBlock)>,
     /// The braking trajectory being followed while holding.
     brake: Option<LastPlan>,
     /// The task command the goal sequence comes from (none: the scene's own).
@@ -218,7 +234,11 @@ impl PlannerNode {
         let mut planner = Planner::new(scene, &cfg.overrides)?;
         let seq = Sequencer::from_scene(scene);
         apply_target(&mut planner, seq.target());
-        let links = MocapLinks::new(scene, &mut planner, cfg.prediction);
+        let links = MocapLinks::new(scene, &mut planner, cfg.prediction, cfg.mocap_loss);
+        let stop_probe = Box::new((
+            QBlock::new(planner.steps(), DOF),
+            RolloutBlock::new(planner.world(), planner.steps()),
+        ));
         let term_slots = planner
             .term_names()
             .iter()
@@ -243,6 +263,8 @@ impl PlannerNode {
             status,
             term_slots,
             holding: false,
+            lost: false,
+            stop_probe,
             brake: None,
             task: None,
             resume: None,
@@ -419,37 +441,57 @@ impl PlannerNode {
         self.life.write(&mut self.task_status);
         self.task_status.header.stamp_ns = t_state;
         self.task_status.header.seq = self.status.ticks;
-        if lost && !self.holding {
-            // A body not seen yet holds the arm too, but only a stream that went away is a stop.
-            if health.lost_seen > 0 {
-                self.status.mocap_stops += 1;
-            }
-            // The warm start describes a motion the arm will not make; plan afresh when the data returns.
-            self.planner.reset();
+        if lost && !self.lost && health.lost_seen > 0 {
+            // A body not seen yet holds the arm too, but only a stream that went away counts (a loss of a seen
+            // stream ends in a stop, after an evasion or at once, unless the data returns first).
+            self.status.mocap_stops += 1;
         }
-        self.holding = lost;
+        self.lost = lost;
+        let (dt, steps) = (self.planner.dt(), self.planner.steps());
         // While holding, every segment is the rest of one braking trajectory (re-planning a brake every tick would
         // only approach rest, never reach it), started afresh when the servo does not follow our last segment.
         let follows_last = self
             .last
             .is_some_and(|l| js.segment_seq == l.seq && servo == Some(ServoState::Following));
-        if !lost || !follows_last {
+        let mut stop_brake = None;
+        if !lost {
+            self.holding = false;
+        } else if !self.holding {
+            // Lost: the world holds each lost body as the set of where it can be. Stop where that set cannot reach
+            // the arm before it is at rest; else plan out of it (a body never seen, or lost too long, stops).
+            self.links.predict(&mut self.planner, t_eff, dt);
+            let stop = if health.must_stop() {
+                true
+            } else {
+                let b = self.braking(&state)?;
+                let clear = self.stop_is_clear(&b, t_eff);
+                stop_brake = Some(b);
+                clear
+            };
+            if stop {
+                self.holding = true;
+                // The warm start describes a motion the arm will not make; plan afresh when the data returns.
+                self.planner.reset();
+            }
+        }
+        if !self.holding || !follows_last {
             self.brake = None;
         }
-        let (plan_poly, from_s, cost, kind) = if lost {
-            let b = match self.brake {
-                Some(b) => b,
-                None => {
-                    let b = self.braking(&state)?;
-                    self.brake = Some(b);
-                    b
-                }
+        let (plan_poly, from_s, cost, kind) = if self.holding {
+            let b = match (self.brake, stop_brake) {
+                (Some(b), _) | (None, Some(b)) => b,
+                (None, None) => self.braking(&state)?,
             };
+            self.brake = Some(b);
             let from_s = t_eff.saturating_sub(b.t0_ns) as f64 * 1e-9;
             (b, from_s, 0.0, SegmentKind::MocapLost)
         } else {
-            let (dt, steps) = (self.planner.dt(), self.planner.steps());
             self.links.predict(&mut self.planner, t_eff, dt);
+            let kind = if lost {
+                SegmentKind::MocapEvade
+            } else {
+                SegmentKind::Plan
+            };
             match self.planner.tick(&state) {
                 Ok(plan) => (
                     LastPlan {
@@ -460,7 +502,7 @@ impl PlannerNode {
                     },
                     0.0,
                     plan.cost,
-                    SegmentKind::Plan,
+                    kind,
                 ),
                 Err(e) => {
                     self.planner.reset();
@@ -505,7 +547,7 @@ impl PlannerNode {
         st.goal_index = self.seq.index() as u32;
         st.goals_reached = self.seq.reached() as u32;
         st.cost_terms = [0.0; shm_types::MAX_COST_TERMS];
-        if kind == SegmentKind::Plan {
+        if kind != SegmentKind::MocapLost {
             let plan = self.planner.plan();
             st.best_cost = finite_or(plan.cost, 1e9);
             for (k, slot) in self.term_slots.iter().enumerate() {
@@ -562,6 +604,31 @@ impl PlannerNode {
             t0_ns: state.t_ns,
             horizon: window.horizon,
             seq: 0,
+        })
+    }
+
+    /// Whether the braking trajectory `b` (from the state at `t_eff`) keeps clear of every lost body's set (the
+    /// world model as [`MocapLinks::predict`] left it: the padded distance ≥ 0) at each planner grid point until the
+    /// first one at or after rest: stopping there is safe against where the lost bodies can be.
+    fn stop_is_clear(&mut self, b: &LastPlan, t_eff: u64) -> bool {
+        let dt = self.planner.dt();
+        let (qb, out) = &mut *self.stop_probe;
+        let steps = qb.steps();
+        let rest_s = b.horizon - t_eff.saturating_sub(b.t0_ns) as f64 * 1e-9;
+        for k in 0..steps {
+            let (q, _, _) = b.sample(t_eff + ((k + 1) as f64 * dt * 1e9).round() as u64);
+            for (j, qj) in q.iter().enumerate() {
+                *qb.q_mut(k, j) = [*qj as f32; LANES];
+            }
+        }
+        let world = self.planner.world();
+        world.rollout(qb, out);
+        let rows = (0..steps).take_while(|k| *k as f64 * dt < rest_s).count().max(1);
+        world.pairs().iter().enumerate().all(|(p, info)| match info.kind {
+            PairKind::RobotObstacle { obstacle, .. } if !info.excluded && self.links.is_lost(obstacle) => {
+                (0..rows).all(|k| out.dist(k, p)[0] >= 0.0)
+            }
+            _ => true,
         })
     }
 
@@ -722,6 +789,11 @@ impl PlannerNode {
     /// Whether the arm is being brought to rest (or held) because a tracked obstacle's mocap is lost.
     pub fn holding_for_mocap(&self) -> bool {
         self.holding
+    }
+
+    /// Whether the arm is planning out of the set of where a lost tracked body can be (not yet stopping).
+    pub fn evading_lost_mocap(&self) -> bool {
+        self.lost && !self.holding
     }
 }
 

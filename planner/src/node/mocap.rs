@@ -1,5 +1,9 @@
 //! Mocap bodies into the world model: obstacle poses, validity and predicted motion, pushable positions, and which
 //! tracked obstacles are lost (their stream stale past the timeout, or never seen).
+//!
+//! A lost body that had been seen is not forgotten: the world model keeps it as the set of where it can be
+//! ([`LossRule`]): its last pose swept along its last velocity estimate and grown at a bounded speed since its last
+//! sample, so the planner can move the arm out of that set instead of stopping in the body's way.
 
 use glam::{DQuat, DVec3};
 use shm_types::{BodyRole, MocapFrame};
@@ -23,6 +27,32 @@ struct ObstacleLink {
     last_valid_ns: Option<u64>,
     /// Whether the last [`MocapLinks::expire`] found the stream lost (for logging transitions only).
     lost: bool,
+    /// The velocity estimate at the newest valid sample (m/s, through the deadband and clamp), kept when the
+    /// estimate is reset: the lost body's reachable set is swept along it.
+    last_v: DVec3,
+}
+
+/// What the planner assumes of a tracked body whose stream is lost (the planner config's `mocap_loss_*` keys).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossRule {
+    /// The speed bound of a lost body, m/s: its set grows at this speed in every direction since its last sample,
+    /// and its last velocity estimate is capped at it. Default 1.6 m/s, the walking speed ISO 13855 (safety
+    /// distances, §6) assumes for approaching bodies of unknown kind.
+    pub speed_max: f64,
+    /// How long after its last sample a lost body's set is planned around, ns; past it (the set then covers the
+    /// whole workspace many times over) the arm is braked to rest and held, as it is at once for a body never
+    /// seen. 0: every loss is a stop.
+    pub evade_ns: u64,
+}
+
+impl Default for LossRule {
+    /// 1.6 m/s (ISO 13855), evading for up to 2 s after the last sample.
+    fn default() -> Self {
+        Self {
+            speed_max: 1.6,
+            evade_ns: 2_000_000_000,
+        }
+    }
 }
 
 /// What [`MocapLinks::expire`] found.
@@ -34,8 +64,18 @@ pub struct MocapHealth {
     pub lost: u32,
     /// Of those, the ones that had been seen (a stream that went away, not one that has not started).
     pub lost_seen: u32,
+    /// Of the lost ones, those planned around as the set of where they can be ([`LossRule`]: seen, and lost for
+    /// less than `evade_ns` since the last sample). With every lost one evadable the arm may keep moving.
+    pub evadable: u32,
     /// Index (in [`MocapLinks`] order) of the first lost one.
     first_lost: Option<usize>,
+}
+
+impl MocapHealth {
+    /// Whether a lost body forbids planning: one never seen, or lost past the evasion limit.
+    pub fn must_stop(&self) -> bool {
+        self.evadable < self.lost
+    }
 }
 
 /// Obstacles and pushables of the scene that follow a mocap body.
@@ -45,12 +85,18 @@ pub struct MocapLinks {
     /// (pushable index, body name)
     pushables: Vec<(usize, String)>,
     prediction: Prediction,
+    loss: LossRule,
 }
 
 impl MocapLinks {
     /// The scene's links. Every linked obstacle starts invalid (inflated) and, unless the scene lets it inflate,
     /// lost until its body has been seen: conservative (a planner that never saw an obstacle does not move).
-    pub fn new(scene: &Scene, planner: &mut Planner, prediction: Prediction) -> Self {
+    pub fn new(
+        scene: &Scene,
+        planner: &mut Planner,
+        prediction: Prediction,
+        loss: LossRule,
+    ) -> Self {
         let obstacles: Vec<ObstacleLink> = scene
             .obstacles
             .iter()
@@ -64,6 +110,7 @@ impl MocapLinks {
                     valid: false,
                     last_valid_ns: None,
                     lost: false,
+                    last_v: DVec3::ZERO,
                 })
             })
             .collect();
@@ -80,6 +127,7 @@ impl MocapLinks {
             obstacles,
             pushables,
             prediction,
+            loss,
         }
     }
 
@@ -107,6 +155,7 @@ impl MocapLinks {
                     }
                     link.last_valid_ns =
                         Some(link.last_valid_ns.map_or(measured, |t| t.max(measured)));
+                    link.last_v = link.track.predicted(&self.prediction);
                     world.set_obstacle_pose(
                         link.obstacle,
                         &Iso::from_pos_quat(pos, quat.normalize()),
@@ -159,7 +208,9 @@ impl MocapLinks {
                     (true, Some(t)) => tracing::warn!(
                         obstacle = link.obstacle, body = %link.body,
                         stale_ms = now.saturating_sub(t) as f64 * 1e-6,
-                        "mocap body lost: bringing the arm to rest until it returns"
+                        speed_max = self.loss.speed_max,
+                        "mocap body lost: planning around where it can be, braking to rest where it cannot reach \
+                         the arm first, holding until it returns"
                     ),
                     (false, _) => tracing::info!(
                         obstacle = link.obstacle, body = %link.body, "mocap body back: planning again"
@@ -170,11 +221,20 @@ impl MocapLinks {
             if lost {
                 h.lost += 1;
                 h.lost_seen += u32::from(link.last_valid_ns.is_some());
+                h.evadable += u32::from(
+                    link.last_valid_ns
+                        .is_some_and(|t| now.saturating_sub(t) < self.loss.evade_ns),
+                );
                 h.first_lost.get_or_insert(k);
             }
             h.invalid += u32::from(!link.valid);
         }
         h
+    }
+
+    /// Whether obstacle `idx` of the world model is a lost body (its pairs are the ones a stop must keep clear).
+    pub fn is_lost(&self, idx: usize) -> bool {
+        self.obstacles.iter().any(|l| l.obstacle == idx && l.lost)
     }
 
     /// Mocap body name of the first lost obstacle of `h`.
@@ -183,10 +243,26 @@ impl MocapLinks {
     }
 
     /// Sets each obstacle's predicted motion for a plan whose segment takes effect at `t_eff` (ns) on a grid of
-    /// step `dt` (s), grid point k at `t_eff + (k + 1)·dt`.
+    /// step `dt` (s), grid point k at `t_eff + (k + 1)·dt`. A lost body that had been seen becomes the set of where
+    /// it can be (its last pose swept along its last velocity estimate, capped at [`LossRule::speed_max`], and grown
+    /// at that speed since its last sample); a lost one never seen stays where the scene put it.
     pub fn predict(&self, planner: &mut Planner, t_eff: u64, dt: f64) {
         for link in &self.obstacles {
             let world = planner.world_mut();
+            if link.lost
+                && let Some(t) = link.last_valid_ns
+            {
+                let since = t_eff.saturating_sub(t) as f64 * 1e-9;
+                let vmax = self.loss.speed_max;
+                let v = link.last_v;
+                let v = if v.length() > vmax {
+                    v * (vmax / v.length())
+                } else {
+                    v
+                };
+                world.set_obstacle_reach(link.obstacle, v, vmax, since + dt, dt);
+                continue;
+            }
             match link.track.last() {
                 Some((t, _)) if self.prediction.enabled && link.valid => {
                     let ahead = t_eff.saturating_sub(t) as f64 * 1e-9;
