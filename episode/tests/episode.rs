@@ -41,47 +41,29 @@ fn the_same_seed_gives_a_bit_identical_summary_for_any_thread_count() {
 }
 
 #[test]
-fn a_mocap_outage_brings_the_arm_to_rest_and_the_goal_is_reached_again_once_mocap_returns() {
-    // The sphere sits at the goal from 7 to 10 s; mocap is out from 8.5 to 9.5 s, then the sphere leaves (10-12 s).
+fn a_mocap_outage_next_to_the_sphere_is_evaded_and_the_goal_is_reached_again_once_mocap_returns() {
+    // The sphere sits at the goal from 7 to 10 s, the arm backed off beside it; mocap is out from 8.5 to 9.5 s, then
+    // the sphere leaves (10-12 s). The lost sphere's set (grown at 1.6 m/s) reaches the arm at once, so the arm is
+    // planned out of it for the whole outage (shorter than mocap_loss_evade_ms, 2 s: no stop), and plans again
+    // once mocap returns.
     let mut cfg = config("moving_obstacle", 1);
     cfg.mocap_outage_s = Some((8.5, 9.5));
     let mut ep = Episode::new(cfg).unwrap();
-    let mut speed_after_rest = Vec::new();
-    let mut rest_at = None;
+    let (mut evading, mut holding) = (0, 0);
     while !ep.done() {
         let step = ep.step();
-        let t = step.t_s;
-        let speed = step
-            .joint_state
-            .qd_cmd
-            .iter()
-            .fold(0.0f64, |m, v| m.max(v.abs()));
-        if t > 8.5 + 0.25 && t < 9.5 {
-            if rest_at.is_none() && speed < 1e-9 {
-                rest_at = Some(t);
-            }
-            if rest_at.is_some() {
-                speed_after_rest.push(speed);
-            }
+        if step.t_s > 8.5 + 0.3 && step.t_s < 9.5 {
+            evading += usize::from(ep.node().evading_lost_mocap());
+            holding += usize::from(ep.node().holding_for_mocap());
         }
     }
     let s = ep.summary();
-    assert_eq!(s.run.mocap_stops, 1, "{s:?}");
+    assert!(evading > 50, "evaded during the outage ({evading} periods)");
+    assert_eq!(holding, 0, "no stop within the evasion limit");
+    assert_eq!(s.run.mocap_stops, 1, "one loss: {s:?}");
     assert_eq!(s.run.mocap_lost_bodies, vec!["obstacle".to_string()]);
-    let rest = s
-        .run
-        .rest_after_mocap_loss_s
-        .expect("at rest after the loss");
-    assert!(rest < 1.5, "at rest {rest} s after the planner stopped");
-    assert!(
-        rest_at.is_some(),
-        "at rest before mocap returned (rest after {rest} s)"
-    );
-    assert!(
-        speed_after_rest.iter().all(|v| *v < 1e-9),
-        "held at rest until mocap returned: {speed_after_rest:?}"
-    );
     assert_eq!(s.run.collisions, 0);
+    assert!(s.run.min_clearance_m > 0.0, "{}", s.run.min_clearance_m);
     assert_eq!(
         s.run.protective_stops, 0,
         "{:?}",
@@ -177,4 +159,88 @@ fn a_bad_servo_config_is_a_config_error_with_its_file_key_and_allowed_range() {
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Runs `scene` for `duration_s` with mocap killed at `kill_s` (no frame captured after it reaches the planner); returns the summary and the planner's segment kinds seen (evaded, stopped).
+fn killed_mocap(
+    scene: &str,
+    kill_s: f64,
+    duration_s: f64,
+) -> (episode::EpisodeSummary, bool, bool) {
+    let mut cfg = config(scene, 1);
+    cfg.duration_s = duration_s;
+    cfg.mocap_outage_s = Some((kill_s, 1e9));
+    let mut ep = Episode::new(cfg).unwrap();
+    let (mut evaded, mut stopped) = (false, false);
+    while !ep.done() {
+        ep.step();
+        evaded |= ep.node().evading_lost_mocap();
+        stopped |=
+            ep.node().holding_for_mocap() && ep.planner_status().is_some_and(|s| s.mocap_stops > 0);
+    }
+    (ep.summary(), evaded, stopped)
+}
+
+#[test]
+fn killed_mocap_while_the_intruder_will_move_evades_it_and_nothing_collides_by_the_truth() {
+    // moving_obstacle: the arm heads for its goal; the intruder waits until 5 s, then moves into the goal position.
+    // Mocap dies early (before it moves): stopping where the arm was let the intruder hit the stopped gripper.
+    for kill in [0.3, 0.6, 0.9] {
+        let (s, evaded, stopped) = killed_mocap("moving_obstacle", kill, 14.0);
+        let r = &s.run;
+        assert_eq!(
+            r.collisions, 0,
+            "killed at {kill} s: collisions by the truth: {s:?}"
+        );
+        assert_eq!(
+            r.protective_stops, 0,
+            "killed at {kill} s: {:?}",
+            r.protective_stop_causes
+        );
+        assert!(
+            r.min_clearance_m > 0.0,
+            "killed at {kill} s: mesh clearance {} m",
+            r.min_clearance_m
+        );
+        assert_eq!(r.mocap_stops, 1, "killed at {kill} s: one loss: {s:?}");
+        assert_eq!(r.mocap_lost_bodies, vec!["obstacle".to_string()]);
+        assert!(
+            evaded,
+            "killed at {kill} s: the lost intruder's set reached the arm, which evaded it first"
+        );
+        assert!(stopped, "killed at {kill} s: then it came to rest and held");
+        let rest = r.rest_after_mocap_loss_s.expect("at rest after the loss");
+        assert!(
+            rest < 3.0,
+            "killed at {kill} s: at rest {rest} s after the loss"
+        );
+        assert!(!r.success, "the goal is not reached blind");
+    }
+}
+
+#[test]
+fn killed_mocap_as_the_reaction_sphere_appears_evades_it_and_nothing_collides_by_the_truth() {
+    // reaction: the sphere appears 3.2 cm from the gripper at 3.0 s; mocap dies then (the planner never sees it
+    // appear: its last sample has the sphere where it waited), and it appears again at 7.5 s next to where the
+    // gripper held its goal.
+    for kill in [3.0, 3.05] {
+        let (s, _, stopped) = killed_mocap("reaction", kill, 9.5);
+        let r = &s.run;
+        assert_eq!(
+            r.collisions, 0,
+            "killed at {kill} s: collisions by the truth: {s:?}"
+        );
+        assert_eq!(
+            r.protective_stops, 0,
+            "killed at {kill} s: {:?}",
+            r.protective_stop_causes
+        );
+        assert!(
+            r.min_clearance_m > 0.0,
+            "killed at {kill} s: mesh clearance {} m",
+            r.min_clearance_m
+        );
+        assert_eq!(r.mocap_stops, 1, "killed at {kill} s: {s:?}");
+        assert!(stopped, "killed at {kill} s: at rest and held in the end");
+    }
 }

@@ -156,7 +156,12 @@ impl PlannerConfig {
         range("stale_state_ms", self.stale_state_ms, 1.0, 1000.0)?;
         range("mocap_timeout_ms", self.mocap_timeout_ms, 1.0, 10_000.0)?;
         range("mocap_loss_speed_max", self.mocap_loss_speed_max, 0.1, 10.0)?;
-        range("mocap_loss_evade_ms", self.mocap_loss_evade_ms, 0.0, 10_000.0)?;
+        range(
+            "mocap_loss_evade_ms",
+            self.mocap_loss_evade_ms,
+            0.0,
+            10_000.0,
+        )?;
         range(
             "obstacle_velocity_tau_ms",
             self.obstacle_velocity_tau_ms,
@@ -262,20 +267,31 @@ mod tests {
 
         // The lost-body speed bound (ISO 13855's 1.6 m/s by default) is range checked and named.
         for v in ["0.0", "50.0", "nan"] {
-            let p = write("loss.toml", &format!("scene = \"s.toml\"\nmocap_loss_speed_max = {v}\n"));
+            let p = write(
+                "loss.toml",
+                &format!("scene = \"s.toml\"\nmocap_loss_speed_max = {v}\n"),
+            );
             let e = PlannerConfig::load(&p).unwrap_err();
             assert_eq!(e.kind, ConfigErrorKind::Value, "{v}: {e}");
             assert_eq!(e.key.as_deref(), Some("mocap_loss_speed_max"), "{v}: {e}");
             assert!(e.to_string().contains("mocap_loss_speed_max"), "{e}");
         }
-        let p = write("evade.toml", "scene = \"s.toml\"\nmocap_loss_evade_ms = -1.0\n");
+        let p = write(
+            "evade.toml",
+            "scene = \"s.toml\"\nmocap_loss_evade_ms = -1.0\n",
+        );
         let e = PlannerConfig::load(&p).unwrap_err();
         assert_eq!(e.key.as_deref(), Some("mocap_loss_evade_ms"), "{e}");
-        let p = write("loss-ok.toml", "scene = \"s.toml\"\nmocap_loss_speed_max = 2.5\n");
+        let p = write(
+            "loss-ok.toml",
+            "scene = \"s.toml\"\nmocap_loss_speed_max = 2.5\n",
+        );
         let c = PlannerConfig::load(&p).unwrap();
         assert_eq!(c.node_config().mocap_loss.speed_max, 2.5);
         assert_eq!(
-            PlannerConfig::for_scene(Path::new("s.toml")).node_config().mocap_loss,
+            PlannerConfig::for_scene(Path::new("s.toml"))
+                .node_config()
+                .mocap_loss,
             crate::node::LossRule::default()
         );
 

@@ -623,13 +623,22 @@ impl PlannerNode {
         }
         let world = self.planner.world();
         world.rollout(qb, out);
-        let rows = (0..steps).take_while(|k| *k as f64 * dt < rest_s).count().max(1);
-        world.pairs().iter().enumerate().all(|(p, info)| match info.kind {
-            PairKind::RobotObstacle { obstacle, .. } if !info.excluded && self.links.is_lost(obstacle) => {
-                (0..rows).all(|k| out.dist(k, p)[0] >= 0.0)
-            }
-            _ => true,
-        })
+        let rows = (0..steps)
+            .take_while(|k| *k as f64 * dt < rest_s)
+            .count()
+            .max(1);
+        world
+            .pairs()
+            .iter()
+            .enumerate()
+            .all(|(p, info)| match info.kind {
+                PairKind::RobotObstacle { obstacle, .. }
+                    if !info.excluded && self.links.is_lost(obstacle) =>
+                {
+                    (0..rows).all(|k| out.dist(k, p)[0] >= 0.0)
+                }
+                _ => true,
+            })
     }
 
     /// Judges a task command ([`tasks::judge`]) and, accepted, makes it the current task: new goals (or pads, a

@@ -201,9 +201,18 @@ fn an_unseen_tracked_obstacle_holds_the_arm_at_rest_from_the_start() {
 }
 
 #[test]
-fn a_stale_obstacle_brings_the_arm_to_rest_and_fresh_data_resumes_planning() {
+fn with_evasion_off_a_stale_obstacle_brings_the_arm_to_rest_and_fresh_data_resumes_planning() {
+    // mocap_loss_evade_ms = 0: every loss is a stop at once (the rule before issue 28, still the fallback).
     let s = scene("moving_obstacle");
-    let mut n = node(&s);
+    let cfg = NodeConfig {
+        advance_goals: NodeConfig::advances_goals(&s),
+        mocap_loss: LossRule {
+            evade_ns: 0,
+            ..LossRule::default()
+        },
+        ..NodeConfig::default()
+    };
+    let mut n = PlannerNode::new(&s, &cfg).unwrap();
     let q0 = start_q(&s);
     let mut fseq = 0;
     let mut t = T0;
@@ -281,7 +290,7 @@ fn a_stale_obstacle_brings_the_arm_to_rest_and_fresh_data_resumes_planning() {
 }
 
 #[test]
-fn a_frame_that_marks_the_body_invalid_inflates_it_until_the_timeout_then_stops() {
+fn a_frame_that_marks_the_body_invalid_inflates_it_until_the_timeout_then_it_is_lost() {
     let s = scene("moving_obstacle");
     let mut n = node(&s);
     let q0 = start_q(&s);
@@ -298,7 +307,13 @@ fn a_frame_that_marks_the_body_invalid_inflates_it_until_the_timeout_then_stops(
         "inflated, still planning"
     );
     let c = n.tick(&following(&n, 2, T0 + 300 * MS), &[], None).unwrap();
-    assert_eq!(c.kind, SegmentKind::MocapLost, "no valid sample for 300 ms");
+    // Lost: 0.38 m from the TCP, its set (grown at 1.6 m/s for 300 ms) reaches the arm: it is evaded, not ignored.
+    assert_eq!(
+        c.kind,
+        SegmentKind::MocapEvade,
+        "no valid sample for 300 ms"
+    );
+    assert_eq!(c.status.mocap_lost, 1);
 }
 
 #[test]
@@ -689,4 +704,155 @@ fn joint_targets_outside_the_limits_are_rejected_and_inside_become_their_pose() 
         Some(task::Target::Pose(p, _)) => assert!((p - want).length() < 1e-9),
         other => panic!("{other:?}"),
     }
+}
+
+/// A node heading for the goal of moving_obstacle for 0.5 s with the intruder seen at `at` (250 Hz), then no more
+/// frames: (node, the state after the lead-in, its stamp, the last frame's stamp, the frame count).
+fn moving_then_mocap_stops(
+    cfg: &NodeConfig,
+    at: [f64; 3],
+) -> (PlannerNode, JointState, u64, u64, u64) {
+    let s = scene("moving_obstacle");
+    let mut n = PlannerNode::new(&s, cfg).unwrap();
+    let q0 = start_q(&s);
+    let mut fseq = 0;
+    let mut t = T0;
+    let mut js = ready(0, t, q0);
+    for k in 0..62 {
+        let frames: Vec<MocapFrame> = (0..2)
+            .map(|i| {
+                fseq += 1;
+                frame(fseq, t - 4 * MS + i * 4 * MS, "obstacle", at, true)
+            })
+            .collect();
+        let out = n.tick(&js, &frames, None).unwrap();
+        assert_eq!(out.kind, SegmentKind::Plan, "tick {k}");
+        t += 8 * MS;
+        js = following(&n, k + 1, t);
+    }
+    let speed = js.qd_cmd.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(speed > 0.05, "moving before the loss: {speed} rad/s");
+    (n, js, t, t - 8 * MS, fseq)
+}
+
+fn tcp_of(n: &PlannerNode, q: &[f64; DOF]) -> DVec3 {
+    n.planner.world().robot().fk(q).tcp_position
+}
+
+#[test]
+fn a_lost_body_near_the_arm_is_evaded_as_a_growing_set_then_the_arm_stops_and_holds() {
+    let cfg = NodeConfig {
+        advance_goals: false,
+        ..NodeConfig::default()
+    };
+    let (mut n, mut js, mut t, last_frame, fseq) = moving_then_mocap_stops(&cfg, INTRUDER_START);
+    let timeout = cfg.mocap_timeout_ns;
+    let evade = cfg.mocap_loss.evade_ns;
+    let body = DVec3::from_array(INTRUDER_START);
+    let mut prev = n.last.unwrap();
+    let (mut evading_from, mut stop_at) = (None, None);
+    let mut d_loss = 0.0;
+    for k in 62..500u64 {
+        let out = n.tick(&js, &[], None).unwrap();
+        let stale = t - last_frame > timeout;
+        if !stale {
+            assert_eq!(
+                out.kind,
+                SegmentKind::Plan,
+                "tick {k}: within the timeout it plans"
+            );
+        } else {
+            assert_eq!(out.status.mocap_lost, 1);
+            assert_eq!(out.status.mocap_lost_body_str(), "obstacle");
+            assert_eq!(out.status.mocap_stops, 1, "one loss, however long it lasts");
+            match out.kind {
+                SegmentKind::MocapEvade => {
+                    assert!(
+                        stop_at.is_none(),
+                        "tick {k}: a stop is held, never left for an evasion"
+                    );
+                    if evading_from.is_none() {
+                        evading_from = Some(t);
+                        d_loss = (tcp_of(&n, &js.q) - body).length();
+                    }
+                    assert!(n.evading_lost_mocap() && !n.holding_for_mocap());
+                }
+                SegmentKind::MocapLost => {
+                    stop_at.get_or_insert(t);
+                    assert!(n.holding_for_mocap());
+                    let last = out.segment.n as usize - 1;
+                    assert_eq!(
+                        out.segment.qd[last], [0.0; DOF],
+                        "every braking segment ends at rest"
+                    );
+                }
+                SegmentKind::Plan => panic!("tick {k}: a plan that ignores the lost body"),
+            }
+            // Continuous: each segment starts with what the previous one commands at its time of effect.
+            let (_, qd, _) = prev.sample(out.segment.t0_ns);
+            for j in 0..DOF {
+                assert!(
+                    (out.segment.qd[0][j] - qd[j]).abs() < 1e-9,
+                    "tick {k} joint {j}"
+                );
+            }
+        }
+        prev = n.last.unwrap();
+        t += 8 * MS;
+        js = following(&n, k + 1, t);
+    }
+    // The set (0.05 m sphere grown at 1.6 m/s since its last sample) reaches the arm before a brake could stop it:
+    // the arm evades first, moving away from where the body was.
+    let from = evading_from.expect("it evaded the lost body");
+    assert!(
+        from - last_frame <= timeout + 8 * MS,
+        "evading from the loss on"
+    );
+    let stop = stop_at.expect("it stopped");
+    assert!(
+        stop - last_frame <= evade + 8 * MS,
+        "stopped at the latest at the evasion limit: {} ms after the last frame",
+        (stop - last_frame) / MS
+    );
+    let d_stop = (tcp_of(&n, &js.q) - body).length();
+    assert!(
+        d_stop > d_loss + 0.05,
+        "the TCP moved away from the lost body: {d_loss} m at the loss, {d_stop} m at rest"
+    );
+    assert!(js.qd_cmd.iter().all(|v| *v == 0.0), "at rest and held");
+    // Fresh data: planning again.
+    let f = frame(fseq + 1, t - MS, "obstacle", INTRUDER_START, true);
+    let out = n.tick(&js, &[f], None).unwrap();
+    assert_eq!(out.kind, SegmentKind::Plan);
+    assert_eq!(out.status.mocap_lost, 0);
+    assert_eq!(out.status.mocap_stops, 1);
+    assert!(!n.evading_lost_mocap() && !n.holding_for_mocap());
+}
+
+#[test]
+fn a_lost_body_that_cannot_reach_the_arm_before_it_is_at_rest_is_a_stop_at_once() {
+    // 2.5 m from the TCP: at 1.6 m/s its set cannot reach the arm before the brake has it at rest.
+    let cfg = NodeConfig {
+        advance_goals: false,
+        ..NodeConfig::default()
+    };
+    let (mut n, mut js, mut t, last_frame, _) = moving_then_mocap_stops(&cfg, [-1.5, 1.6, 0.3]);
+    let mut stopped = false;
+    for k in 62..200u64 {
+        let out = n.tick(&js, &[], None).unwrap();
+        if t - last_frame > cfg.mocap_timeout_ns {
+            assert_eq!(
+                out.kind,
+                SegmentKind::MocapLost,
+                "tick {k}: braking from the first lost tick"
+            );
+            stopped = true;
+        }
+        t += 8 * MS;
+        js = following(&n, k + 1, t);
+    }
+    assert!(
+        stopped && js.qd_cmd.iter().all(|v| *v == 0.0),
+        "at rest and held"
+    );
 }

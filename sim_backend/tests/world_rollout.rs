@@ -501,3 +501,77 @@ fn self_pairs_inside_the_self_safety_distance_at_the_start_may_only_not_get_clos
     wm.hold_self_pairs(&start, &mut probe, &mut out);
     assert_eq!(wm.self_keep_out(), &held[..]);
 }
+
+#[test]
+fn a_lost_body_grows_at_its_speed_bound_along_the_rollout() {
+    let sc = scene("moving_obstacle");
+    let mut wm = WorldModel::new(&sc);
+    let idx = wm.obstacle_by_mocap("obstacle").unwrap();
+    let steps = 8;
+    let mut q = QBlock::new(steps, 6);
+    q.fill(&sc.start_q);
+    let mut out = RolloutBlock::new(&wm, steps);
+    let tcp = sc.robot.fk(&sc.start_q).tcp_position;
+    let gripper = wm
+        .pairs()
+        .iter()
+        .position(|p| matches!(p.kind, PairKind::RobotObstacle { obstacle, capsule } if obstacle == idx && sc.robot.capsules()[capsule].link == "tool0"))
+        .unwrap();
+    // 0.15 m from the TCP along +x, lost 0.1 s before the first grid point, growing at 0.1 m/s.
+    let at = Iso::from_pos_quat(tcp + DVec3::new(0.15, 0.0, 0.0), DQuat::IDENTITY);
+    assert!(wm.set_obstacle_pose(idx, &at));
+    wm.rollout(&q, &mut out);
+    let static_d: Vec<f32> = (0..steps).map(|s| out.dist(s, gripper)[0]).collect();
+    assert!(static_d[0] < 0.09, "within the margin: {static_d:?}");
+    assert!(wm.set_obstacle_reach(idx, DVec3::ZERO, 0.1, 0.1, 0.1));
+    wm.rollout(&q, &mut out);
+    for s in 0..steps {
+        let want = static_d[s] - 0.1 * (0.1 + 0.1 * s as f32);
+        let d = out.dist(s, gripper)[0];
+        assert!((d - want).abs() < 1e-5, "step {s}: {d} vs {want}");
+    }
+    // Swept along its last velocity too: the swept obstacle's distance less the growth.
+    let v = DVec3::new(-0.2, 0.0, 0.0);
+    assert!(wm.set_obstacle_motion(idx, v, 0.1, 0.1));
+    wm.rollout(&q, &mut out);
+    let swept: Vec<f32> = (0..steps).map(|s| out.dist(s, gripper)[0]).collect();
+    assert!(wm.set_obstacle_reach(idx, v, 0.1, 0.1, 0.1));
+    assert_eq!(wm.obstacle_velocity(idx), Some(v));
+    wm.rollout(&q, &mut out);
+    for s in 0..steps {
+        let want = swept[s] - 0.1 * (0.1 + 0.1 * s as f32);
+        let d = out.dist(s, gripper)[0];
+        assert!((d - want).abs() < 1e-5, "step {s}: {d} vs {want}");
+    }
+    // Bad sets are refused and change nothing.
+    assert!(!wm.set_obstacle_reach(idx, v, -0.1, 0.1, 0.1));
+    assert!(!wm.set_obstacle_reach(idx, v, f64::NAN, 0.1, 0.1));
+    assert!(!wm.set_obstacle_reach(idx, v, 0.1, -0.1, 0.1));
+    assert!(!wm.set_obstacle_reach(99, v, 0.1, 0.1, 0.1));
+    wm.rollout(&q, &mut out);
+    assert!((out.dist(0, gripper)[0] - (swept[0] - 0.01)).abs() < 1e-5);
+}
+
+#[test]
+fn growing_obstacles_match_the_reference_on_all_scenes() {
+    // Every obstacle of every scene (spheres, boxes, capsules, planes) as a lost body's set: swept and grown.
+    for name in [
+        "offline_wall",
+        "collision_avoidance",
+        "push",
+        "moving_obstacle",
+    ] {
+        let sc = scene(name);
+        let mut wm = WorldModel::new(&sc);
+        let mut rng = Rng(31);
+        for i in 0..wm.n_obstacles() {
+            let v = DVec3::new(rng.unit() - 0.5, rng.unit() - 0.5, rng.unit() - 0.5) * 0.8;
+            assert!(wm.set_obstacle_reach(i, v, 0.1 * rng.unit(), 0.03, 0.1));
+        }
+        let (close, neg) = compare_random_blocks(&wm, &sc, &mut rng, 40, name);
+        assert!(
+            close > 20 && neg > 5,
+            "{name}: exercise near and penetrating pairs ({close} near, {neg} negative)"
+        );
+    }
+}

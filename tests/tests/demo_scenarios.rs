@@ -509,7 +509,8 @@ fn moving_obstacle_keeps_clear_returns_and_repeats_with_the_same_seed() {
 #[test]
 fn killed_mocap_brings_the_arm_to_rest_and_it_holds_without_collision() {
     // At 8.5 s the sphere sits between the arm and its goal; urcem-mocap dies. After the mocap timeout the planner
-    // brakes the arm to rest and holds it there (the stream never returns), and says so in its status.
+    // plans the arm out of where the lost sphere can be (grown at 1.6 m/s), then brakes it to rest and holds it
+    // there (the stream never returns), and says so in its status.
     let (_, v) = demo(
         "kill-mocap",
         &[
@@ -530,14 +531,39 @@ fn killed_mocap_brings_the_arm_to_rest_and_it_holds_without_collision() {
     let rest = v["rest_after_mocap_loss_s"]
         .as_f64()
         .expect("the arm came to rest after the loss");
-    // A braking segment lasts at most one planning horizon (0.8 s here, longer only from high speed).
-    assert!(
-        rest < 2.0,
-        "at rest {rest} s after the planner stopped for the loss"
-    );
+    // The evasion lasts at most mocap_loss_evade_ms (2 s) after the last sample, 1.75 s after the loss is
+    // declared; a braking segment then lasts at most one planning horizon (0.8 s here, longer only from high speed).
+    assert!(rest < 3.0, "at rest {rest} s after the loss");
     // It held: the goal was not reached again after the loss (the arm never moved blind).
     assert_eq!(reached(&v), vec![true, false], "{v}");
     assert_eq!(v["success"], false);
+}
+
+#[test]
+fn killed_mocap_before_the_intruder_moves_keeps_the_arm_out_of_its_way() {
+    // Issue 28: mocap dies at 0.6 s, while the arm heads for its goal; the intruder moves into the goal position
+    // at 5-7 s. Braking where the arm was let the intruder hit the stopped gripper; now the arm leaves the set of
+    // where the lost intruder can be before it stops. Judged on urcem-sim's truth.
+    let (_, v) = demo(
+        "kill-mocap-early",
+        &[
+            "--scenario",
+            "moving_obstacle",
+            "--no-record",
+            "--duration",
+            "10",
+            "--kill-mocap-at",
+            "0.6",
+        ],
+    );
+    assert_eq!(v["collisions"], 0, "nothing collides with lost mocap: {v}");
+    assert_eq!(v["protective_stops"], 0, "{v}");
+    assert!(f(&v, "min_clearance_m") > 0.0, "{v}");
+    assert_eq!(v["mocap_stops"], 1, "one loss: {v}");
+    assert!(
+        v["rest_after_mocap_loss_s"].as_f64().is_some(),
+        "the arm came to rest after the loss: {v}"
+    );
 }
 
 #[test]
