@@ -1226,6 +1226,8 @@ pub enum TruthBodyKind {
     Obstacle = 1,
     /// A pushable object.
     Pushable = 2,
+    /// A part the gripper can pick (a scene `[[parts]]` box); not a collision body.
+    Part = 3,
 }
 
 impl TruthBodyKind {
@@ -1234,6 +1236,7 @@ impl TruthBodyKind {
         Some(match v {
             1 => Self::Obstacle,
             2 => Self::Pushable,
+            3 => Self::Part,
             _ => return None,
         })
     }
@@ -1359,13 +1362,29 @@ pub struct WorldTruth {
     pub stop_time_ns: u64,
     /// Signed distance at the most recent collision stop, m (0 otherwise).
     pub stop_distance_m: f64,
-    /// Every scene body: obstacles first, then pushables, in scene order.
+    /// Every scene body: obstacles first, then pushables, then parts, in scene order.
     pub bodies: [TruthBody; MAX_BODIES],
+    /// The gripper's true finger opening (distance between the pads), m; 0 without a gripper.
+    pub gripper_opening_m: f64,
+    /// 1 when the simulator emulates a gripper (the fields below mean something), else 0.
+    pub gripper_present: u32,
+    /// The gripper's status register as its socket reports it (`STA`: 0 reset, 1 activating, 3 active).
+    pub gripper_sta: u32,
+    /// The finger position as its socket reports it (`POS`: 0 open .. 255 closed).
+    pub gripper_pos: u32,
+    /// Object detection as its socket reports it (`OBJ`: 0 moving, 1 object while opening, 2 object while
+    /// closing, 3 at the requested position, no object).
+    pub gripper_obj: u32,
+    /// The part held between the fingers (index into `bodies`, a [`TruthBodyKind::Part`]), or [`NO_BODY`].
+    pub held_body: i32,
+    /// Reserved, zero.
+    pub gripper_reserved: u32,
 }
-frame!(WorldTruth, "urcem/truth", version 1, size 4400, align 8,
+frame!(WorldTruth, "urcem/truth", version 2, size 4432, align 8,
        fields [header, step, q, qd, min_clearance_m, nearest_body, contact, nearest_part, min_self_clearance_m,
                self_parts, min_pushable_clearance_m, safety_mode, robot_mode, protective_stops, stop_cause,
-               stop_body, n_bodies, stop_time_ns, stop_distance_m, bodies]);
+               stop_body, n_bodies, stop_time_ns, stop_distance_m, bodies, gripper_opening_m, gripper_present,
+               gripper_sta, gripper_pos, gripper_obj, held_body, gripper_reserved]);
 
 impl WorldTruth {
     /// The bodies in use.
@@ -1404,9 +1423,33 @@ impl WorldTruth {
                 max: 5,
             });
         }
+        check_finite("gripper_opening_m", &[self.gripper_opening_m])?;
+        for (field, value, max) in [
+            ("gripper_present", self.gripper_present, 1),
+            ("gripper_sta", self.gripper_sta, 3),
+            ("gripper_pos", self.gripper_pos, 255),
+            ("gripper_obj", self.gripper_obj, 3),
+        ] {
+            if value > max {
+                return Err(FrameError::OutOfRange {
+                    field,
+                    value: value as i64,
+                    max: max as i64,
+                });
+            }
+        }
         for (field, b) in [
             ("nearest_body", self.nearest_body),
             ("stop_body", self.stop_body),
+            // only meaningful with a gripper: an all-zero frame of a gripper-less simulator stays valid
+            (
+                "held_body",
+                if self.gripper_present == 1 {
+                    self.held_body
+                } else {
+                    NO_BODY
+                },
+            ),
         ] {
             if b < NO_BODY || b >= self.n_bodies as i32 {
                 return Err(FrameError::Invalid {
@@ -1424,7 +1467,7 @@ impl WorldTruth {
                 return Err(FrameError::OutOfRange {
                     field: "bodies.kind",
                     value: b.kind as i64,
-                    max: 2,
+                    max: 3,
                 });
             }
         }

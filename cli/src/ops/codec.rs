@@ -134,7 +134,8 @@ impl Recorded for WorldTruth {
         contact: "u32", nearest_part: "u8[32]", min_self_clearance_m: "f64", self_parts: "u8[2][32]",
         min_pushable_clearance_m: "f64", safety_mode: "i32", robot_mode: "i32", protective_stops: "u32",
         stop_cause: "u32", stop_body: "i32", n_bodies: "u32", stop_time_ns: "u64", stop_distance_m: "f64",
-        bodies: "TruthBody[32]",
+        bodies: "TruthBody[32]", gripper_opening_m: "f64", gripper_present: "u32", gripper_sta: "u32",
+        gripper_pos: "u32", gripper_obj: "u32", held_body: "i32", gripper_reserved: "u32",
     ]);
 }
 
