@@ -6,12 +6,14 @@
 //! - [`dashboard`]: the dashboard server client (TCP 29999).
 //! - [`natnet`], [`vrpn`]: motion-capture protocols (codecs and clients).
 //! - [`mocap`]: the ingest pipeline: mocap → robot base transform, calibration, body roles.
+//! - [`robotiq`]: the Robotiq gripper URCap's socket (TCP 63352): protocol and a blocking client.
 //! - [`log_limit`]: rate limits for log lines a peer causes (the client's and urcem-sim's).
 
 pub mod dashboard;
 pub mod log_limit;
 pub mod mocap;
 pub mod natnet;
+pub mod robotiq;
 pub mod rtde;
 pub mod urscript;
 pub mod vrpn;
