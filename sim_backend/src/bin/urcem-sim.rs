@@ -1,5 +1,6 @@
-//! `urcem-sim`: the UR5e stand-in. Dashboard (29999), script ports (30001–30003), RTDE (30004) and a simulated
-//! NatNet mocap server, all on loopback unless `--bind` says otherwise.
+//! `urcem-sim`: the UR5e stand-in. Dashboard (29999), script ports (30001–30003), RTDE (30004), the Robotiq
+//! gripper URCap's socket (63352) and a simulated NatNet mocap server, all on loopback unless `--bind` says
+//! otherwise.
 
 use std::net::IpAddr;
 use std::path::PathBuf;
@@ -10,6 +11,7 @@ use drivers::natnet::Version;
 use sim_backend::standin::arm::ArmConfig;
 use sim_backend::standin::clock::Pacing;
 use sim_backend::standin::controller::{ControllerConfig, Persona};
+use sim_backend::standin::gripper::GripperSim;
 use sim_backend::standin::mocap::MocapConfig;
 use sim_backend::standin::model::{ArmModel, DhUr5e};
 use sim_backend::standin::server::{self, SimConfig};
@@ -43,6 +45,12 @@ struct Args {
     /// RTDE port.
     #[arg(long, default_value_t = 30004)]
     rtde_port: u16,
+    /// The Robotiq gripper URCap's socket port (an emulated Hand-E; the scene's `[[parts]]` can be picked).
+    #[arg(long, default_value_t = drivers::robotiq::protocol::PORT)]
+    gripper_port: u16,
+    /// No gripper (no gripper socket, nothing about a gripper in the truth).
+    #[arg(long)]
+    no_gripper: bool,
     /// First of the three script ports (primary; secondary and real-time follow).
     #[arg(long, default_value_t = 30001)]
     script_port: u16,
@@ -182,6 +190,7 @@ fn main() -> anyhow::Result<()> {
     if !args.bind.is_loopback() {
         tracing::warn!(bind = %args.bind, "binding a non-loopback address: the fake robot is visible on the network");
     }
+    let mut gripper = GripperSim::default();
     let model: Box<dyn ArmModel> = match &args.scene {
         Some(path) => {
             let scene = Scene::load(path).with_context(|| format!("--scene {}", path.display()))?;
@@ -189,7 +198,8 @@ fn main() -> anyhow::Result<()> {
                 cfg.controller.arm.q_init.copy_from_slice(&scene.start_q);
             }
             tracing::info!(scene = %scene.name, obstacles = scene.obstacles.len(), pushables = scene.pushables.len(),
-                           "scene loaded");
+                           parts = scene.parts.len(), "scene loaded");
+            gripper = GripperSim::for_scene(&scene);
             Box::new(
                 SceneModel::new(scene)
                     .with_context(|| format!("--scene {}: the truth's meshes", path.display()))?,
@@ -203,7 +213,27 @@ fn main() -> anyhow::Result<()> {
             args.bind
         );
     }
+    // bound before anything starts, so a taken port fails the start
+    let gripper_listener = if args.no_gripper {
+        None
+    } else {
+        Some(
+            std::net::TcpListener::bind((args.bind, args.gripper_port)).with_context(|| {
+                format!("binding the gripper socket {}:{}", args.bind, args.gripper_port)
+            })?,
+        )
+    };
     let mut handle = server::start_with_model(cfg, model).context("starting urcem-sim")?;
+    if let Some(l) = gripper_listener {
+        handle.shared.ctrl().install_gripper(gripper);
+        tracing::info!(addr = %l.local_addr()?, "Robotiq gripper socket (emulated Hand-E)");
+        let shared = handle.shared.clone();
+        handle.attach(
+            std::thread::Builder::new()
+                .name("gripper".into())
+                .spawn(move || sim_backend::standin::gripper::serve(l, shared))?,
+        );
+    }
     if let Some(port) = args.fault_port {
         let l = std::net::TcpListener::bind((args.bind, port))
             .with_context(|| format!("binding the fault port {}:{port}", args.bind))?;

@@ -262,6 +262,8 @@ pub struct Snapshot {
     pub last_stop: Option<(StopCause, u64)>,
     /// The truth this cycle's contact decision was based on (scene models only).
     pub truth: Option<super::worldmodel::TruthSample>,
+    /// The gripper and the parts, when urcem-sim emulates a gripper.
+    pub gripper: Option<super::gripper::GripperTruth>,
 }
 
 /// Configuration of the simulated controller.
@@ -322,6 +324,7 @@ pub struct Controller {
     protective_stops: u64,
     last_stop: Option<(StopCause, u64)>,
     was_stopped: bool,
+    gripper: Option<super::gripper::GripperSim>,
 }
 
 impl std::fmt::Debug for Controller {
@@ -366,6 +369,7 @@ impl Controller {
             protective_stops: 0,
             last_stop: None,
             was_stopped: false,
+            gripper: None,
             cfg,
         }
     }
@@ -438,6 +442,18 @@ impl Controller {
         } else {
             1.0
         }
+    }
+    /// Mounts a gripper (stepped every cycle from now on, reported in the snapshots).
+    pub fn install_gripper(&mut self, g: super::gripper::GripperSim) {
+        self.gripper = Some(g);
+    }
+    /// The gripper, if one is mounted.
+    pub fn gripper(&self) -> Option<&super::gripper::GripperSim> {
+        self.gripper.as_ref()
+    }
+    /// The gripper, for its socket and tests.
+    pub fn gripper_mut(&mut self) -> Option<&mut super::gripper::GripperSim> {
+        self.gripper.as_mut()
     }
     /// Events since the last call.
     pub fn take_events(&mut self) -> Vec<Event> {
@@ -701,6 +717,10 @@ impl Controller {
                 .map(|c| (c, self.arm.now_ns()));
         }
         self.was_stopped = stopped;
+        if let Some(g) = &mut self.gripper {
+            let tcp = self.model.tcp_pose(&q);
+            g.step(CONTROLLER_PERIOD_S, &tcp);
+        }
         self.snapshot()
     }
 
@@ -949,6 +969,7 @@ impl Controller {
             protective_stops: self.protective_stops,
             last_stop: self.last_stop.clone(),
             truth: self.model.truth(),
+            gripper: self.gripper.as_ref().map(|g| g.truth()),
         }
     }
 }

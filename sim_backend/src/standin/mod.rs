@@ -3,6 +3,7 @@
 //! - [`arm`]: six simulated joints at the controller's 500 Hz with a UR controller's state machines.
 //! - [`clock`]: the controller tick, CLOCK_MONOTONIC and the absolute-deadline timer.
 //! - [`faults`]: robot-side fault injection for tests (`urcem-sim --fault-port`).
+//! - [`gripper`]: the Robotiq Hand-E behind the URCap's gripper socket (63352) and the parts it picks.
 
 pub mod arm;
 pub mod clock;
@@ -10,6 +11,7 @@ pub mod controller;
 pub(crate) mod dashboard;
 pub(crate) mod external_control;
 pub mod faults;
+pub mod gripper;
 pub mod mocap;
 pub mod model;
 pub(crate) mod motion;

@@ -83,6 +83,40 @@ pub fn frame(s: &Snapshot) -> WorldTruth {
             }
         }
     }
+    if let Some(g) = &s.gripper {
+        // the parts follow the scene's bodies, as bodies of kind Part (no clearance measured: 1 m)
+        let first = f.n_bodies as usize;
+        let n = g.parts.len().min(MAX_BODIES - first);
+        for (k, (slot, (name, pose))) in f.bodies[first..]
+            .iter_mut()
+            .zip(g.parts.iter())
+            .take(n)
+            .enumerate()
+        {
+            let q = pose.quat();
+            *slot = TruthBody {
+                kind: TruthBodyKind::Part as u32,
+                index: k as u32,
+                name: name_to_bytes(name),
+                pos: pose.pos.to_array(),
+                quat: [q.w, q.x, q.y, q.z],
+                vel: [0.0; 3],
+                clearance_m: FAR,
+            };
+        }
+        f.n_bodies = (first + n) as u32;
+        f.gripper_present = 1;
+        f.gripper_opening_m = g.opening_m;
+        f.gripper_sta = g.sta as u32;
+        f.gripper_pos = g.pos as u32;
+        f.gripper_obj = g.obj as u32;
+        f.held_body = match g.held {
+            Some(i) if i < n => (first + i) as i32,
+            _ => NO_BODY,
+        };
+    } else {
+        f.held_body = NO_BODY;
+    }
     if let Some((cause, at)) = &s.last_stop {
         f.stop_time_ns = *at;
         f.stop_cause = match cause {

@@ -36,7 +36,7 @@ pub use robot::{
 pub use rollout::{PairInfo, PairKind, QBlock, RolloutBlock, SELF_HOLD_SLACK, WorldModel};
 pub use scene::{
     CollisionConfig, DEFAULT_POS_TOLERANCE, DEFAULT_ROT_TOLERANCE, Goal, MocapLoss, Motion,
-    Obstacle, PlannerParams, PushTask, Pushable, Scene, SceneError, Task, TaskKind, Waypoint,
+    Obstacle, Part, PlannerParams, PushTask, Pushable, Scene, SceneError, Task, TaskKind, Waypoint,
     Weights,
 };
 pub use tool::{Tool, ToolCapsule, ToolDescription, ToolSection, ToolShape, ToolShapeKind};

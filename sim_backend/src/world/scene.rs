@@ -70,6 +70,8 @@ struct SceneFile {
     #[serde(default)]
     pushables: Vec<PushableFile>,
     #[serde(default)]
+    parts: Vec<PartFile>,
+    #[serde(default)]
     goals: Vec<GoalFile>,
     task: TaskFile,
     planner: PlannerParams,
@@ -215,6 +217,22 @@ struct PushableFile {
     support: Option<String>,
     #[serde(default = "yes")]
     collision_cost: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PartFile {
+    name: String,
+    #[serde(deserialize_with = "shm_types::exact::array")]
+    position: [f64; 3],
+    #[serde(default = "identity_q", deserialize_with = "shm_types::exact::array")]
+    orientation: [f64; 4],
+    #[serde(deserialize_with = "shm_types::exact::array")]
+    half_extents: [f64; 3],
+    #[serde(default, deserialize_with = "shm_types::exact::option_array")]
+    grasp_offset: Option<[f64; 3]>,
+    #[serde(default)]
+    grasp_tolerance: Option<f64>,
 }
 
 fn yes() -> bool {
@@ -530,6 +548,27 @@ pub struct Pushable {
     pub collision_cost: bool,
 }
 
+/// A part the gripper can pick (urcem-sim's grasp simulation; `[[parts]]`): a box resting where the scene puts
+/// it. It is not an obstacle: the planner does not see it, the truth measures no clearance to it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Part {
+    /// Name.
+    pub name: String,
+    /// Pose of its centre at the start (base frame).
+    pub pose: Iso,
+    /// Half extents of the box, m.
+    pub half_extents: DVec3,
+    /// Where the TCP grasps it, in the part's frame, m (default: on its axis, 15 mm below its top face).
+    pub grasp_offset: DVec3,
+    /// How far the TCP may be from the grasp point for a closing gripper to take it, m (default 5 mm).
+    pub grasp_tolerance: f64,
+}
+
+/// Most parts a scene may have.
+pub const MAX_PARTS: usize = 8;
+/// Default [`Part::grasp_tolerance`], m.
+pub const DEFAULT_GRASP_TOLERANCE: f64 = 0.005;
+
 /// Most obstacles a scene may have. The planner's rollout checks every robot capsule against every obstacle at
 /// every sample step, so its tick grows linearly with them: the thesis scenes have 2–4 and plan 1000 × 8 samples in
 /// about 1 ms; 32 (one [`shm_types::MocapFrame`] of tracked bodies) keeps a tick within the 8 ms servo period on
@@ -564,6 +603,8 @@ pub struct Scene {
     pub obstacles: Vec<Obstacle>,
     /// Pushable objects.
     pub pushables: Vec<Pushable>,
+    /// Parts the gripper can pick (urcem-sim only).
+    pub parts: Vec<Part>,
     /// Task.
     pub task: Task,
     /// Planner parameters.
@@ -659,6 +700,7 @@ impl Scene {
         for (key, n, max) in [
             ("obstacles", f.obstacles.len(), MAX_OBSTACLES),
             ("pushables", f.pushables.len(), MAX_PUSHABLES),
+            ("parts", f.parts.len(), MAX_PARTS),
             ("goals", f.goals.len(), MAX_GOALS),
             ("task.pads", f.task.pads.len(), MAX_GOALS),
         ] {
@@ -976,6 +1018,46 @@ impl Scene {
             });
         }
 
+        // parts
+        let mut parts = Vec::new();
+        for (i, p) in f.parts.iter().enumerate() {
+            let k = |s: &str| format!("parts[{i}].{s}");
+            if p.name.is_empty()
+                || parts.iter().any(|x: &Part| x.name == p.name)
+                || obstacles.iter().any(|o| o.name == p.name)
+                || pushables.iter().any(|o| o.name == p.name)
+            {
+                return Err(v.err(
+                    k("name"),
+                    format!("`{}`", p.name),
+                    "a non-empty name no other part, obstacle or pushable has",
+                ));
+            }
+            let pos = v.vec3(&k("position"), p.position)?;
+            let rot = v.quat(&k("orientation"), p.orientation)?;
+            let mut h = [0.0; 3];
+            for (j, x) in p.half_extents.iter().enumerate() {
+                h[j] = v.range(&format!("parts[{i}].half_extents[{j}]"), *x, 1e-3, 0.5)?;
+            }
+            let grasp_offset = match p.grasp_offset {
+                Some(g) => v.vec3(&k("grasp_offset"), g)?,
+                None => DVec3::new(0.0, 0.0, (h[2] - 0.015).max(0.0)),
+            };
+            let grasp_tolerance = v.range(
+                &k("grasp_tolerance"),
+                p.grasp_tolerance.unwrap_or(DEFAULT_GRASP_TOLERANCE),
+                1e-4,
+                0.05,
+            )?;
+            parts.push(Part {
+                name: p.name.clone(),
+                pose: Iso::from_pos_quat(pos, rot),
+                half_extents: DVec3::from_array(h),
+                grasp_offset,
+                grasp_tolerance,
+            });
+        }
+
         // goals
         let mut goals = Vec::new();
         for (i, g) in f.goals.iter().enumerate() {
@@ -1145,6 +1227,7 @@ impl Scene {
             collision,
             obstacles,
             pushables,
+            parts,
             task: Task {
                 kind: t.kind,
                 goals,
