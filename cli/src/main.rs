@@ -7,6 +7,7 @@ mod check_config;
 mod demo;
 mod episode;
 mod fit_collision;
+mod grip;
 mod operator;
 mod ops;
 mod plan;

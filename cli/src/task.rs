@@ -48,6 +48,8 @@ pub enum Command {
     Cancel(Common),
     /// Show the current task and the ones that ended.
     Status(Common),
+    /// Open or close the gripper (the Robotiq URCap's socket; urcem-sim emulates a Hand-E).
+    Grip(crate::grip::GripArgs),
 }
 
 /// Options every task command has.
@@ -217,6 +219,7 @@ pub fn run(a: Args) -> anyhow::Result<u8> {
         Command::Hold(c) => send(&c, command(TaskKind::Hold), false, 0.0),
         Command::Cancel(c) => send(&c, command(TaskKind::Cancel), false, 0.0),
         Command::Status(c) => status(&c),
+        Command::Grip(g) => crate::grip::run(g),
     }
 }
 
