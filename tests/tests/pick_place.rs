@@ -1,0 +1,227 @@
+//! Pick and place on `urcem up --sim --scene pick_place`: `urcem task goto --wait` to the scene's documented poses
+//! and `urcem task grip close|open --wait` over urcem-sim's Robotiq gripper socket. Every verdict comes from
+//! urcem-sim's truth (`WorldTruth`: the fingers, the part held, the parts' poses), not from the gripper's or the
+//! planner's report.
+//!
+//! Needs every workspace binary built in the test's profile (`scripts/test` builds them first).
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use shm_types::ipc::Domain;
+use shm_types::{NO_BODY, TruthBodyKind, WorldTruth};
+use test_support::{bin_dir, repo, wait_for, wait_until};
+
+const ADDR: &str = "127.78.1.3";
+
+fn urcem() -> PathBuf {
+    let p = bin_dir().join("urcem");
+    assert!(
+        p.is_file() && bin_dir().join("urcem-sim").is_file(),
+        "the workspace binaries are not built in {}: run `cargo build --workspace --bins` with this profile",
+        bin_dir().display()
+    );
+    p
+}
+
+/// A running `urcem up --sim --scene pick_place`, stopped (SIGTERM) on drop.
+struct Up {
+    child: Child,
+    domain: String,
+    out: PathBuf,
+}
+
+impl Up {
+    fn start() -> Self {
+        let domain = format!("uppick{}", std::process::id());
+        let out = std::env::temp_dir().join(format!("urcem-e2e-up-pick-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let child = Command::new(urcem())
+            .args(["up", "--sim", "--quiet", "--no-record", "--scene", "pick_place", "--bind", ADDR])
+            .args(["--domain", &domain, "--out"])
+            .arg(&out)
+            .current_dir(repo())
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("starting urcem up");
+        let up = Up { child, domain, out };
+        wait_until("urcem up to answer `urcem task status`", Duration::from_secs(60), || {
+            up.task(&["status"], true).status.success()
+        });
+        up
+    }
+
+    /// `urcem task ARGS [--domain D]`.
+    fn task(&self, args: &[&str], domain: bool) -> Output {
+        let mut c = Command::new(urcem());
+        c.arg("task").args(args);
+        if domain {
+            c.args(["--domain", &self.domain]);
+        }
+        c.current_dir(repo()).env("RUST_LOG", "warn").output().expect("running urcem task")
+    }
+
+    /// `urcem task goto --pose X,Y,Z,0,1,0,0 --wait`: reached, or the test fails.
+    fn goto(&self, what: &str, p: [f64; 3]) -> f64 {
+        let pose = format!("{},{},{},0,1,0,0", p[0], p[1], p[2]);
+        let t0 = Instant::now();
+        let o = self.task(&["goto", "--pose", &pose, "--wait", "--json", "--timeout", "40"], true);
+        let v = json_of(&o);
+        assert!(
+            o.status.success() && v["state"] == "reached",
+            "{what} {pose}: exit {:?}, {v}; logs in {}",
+            o.status.code(),
+            self.out.display()
+        );
+        t0.elapsed().as_secs_f64()
+    }
+
+    /// `urcem task grip ACTION --wait --json --gripper ADDR:63352`.
+    fn grip(&self, action: &str) -> (Output, Value) {
+        let gripper = format!("{ADDR}:63352");
+        let o = self.task(&["grip", action, "--wait", "--json", "--gripper", &gripper], false);
+        let v = json_of(&o);
+        (o, v)
+    }
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        // SAFETY: kill(2) on the pid of our own child.
+        unsafe {
+            libc::kill(self.child.id() as i32, libc::SIGTERM);
+        }
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while Instant::now() < deadline {
+            if self.child.try_wait().ok().flatten().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        eprintln!("urcem up did not stop on SIGTERM; logs in {}", self.out.display());
+    }
+}
+
+fn json_of(o: &Output) -> Value {
+    let text = String::from_utf8_lossy(&o.stdout);
+    serde_json::from_str(text.trim()).unwrap_or_else(|e| {
+        panic!(
+            "urcem task printed no JSON ({e}): stdout {text} stderr {}",
+            String::from_utf8_lossy(&o.stderr)
+        )
+    })
+}
+
+/// The newest truth frame, taken off shared memory by a thread.
+struct Truth {
+    last: Arc<Mutex<Option<WorldTruth>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Truth {
+    fn start(domain: &str) -> Self {
+        let last = Arc::new(Mutex::new(None));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (l, s, d) = (last.clone(), stop.clone(), domain.to_string());
+        let thread = std::thread::spawn(move || {
+            let node = Domain::new(&d).unwrap().node("e2e-pick-truth").unwrap();
+            let mut sub = node.subscriber_with_buffer::<WorldTruth>(shm_types::ipc::MAX_BUFFER).unwrap();
+            while !s.load(Ordering::Relaxed) {
+                while let Ok(Some(x)) = sub.next_frame() {
+                    *l.lock().unwrap() = Some(x);
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        });
+        Self { last, stop, thread: Some(thread) }
+    }
+
+    /// A frame newer than now.
+    fn fresh(&self) -> WorldTruth {
+        *self.last.lock().unwrap() = None;
+        wait_for("a WorldTruth frame", Duration::from_secs(5), || *self.last.lock().unwrap())
+    }
+}
+
+impl Drop for Truth {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn part(t: &WorldTruth, name: &str) -> (usize, [f64; 3]) {
+    t.bodies()
+        .iter()
+        .enumerate()
+        .find(|(_, b)| b.kind == TruthBodyKind::Part as u32 && b.name_str() == name)
+        .map(|(i, b)| (i, b.pos))
+        .unwrap_or_else(|| panic!("no part {name} in the truth"))
+}
+
+#[test]
+fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leaves_it_in_tray_b() {
+    let up = Up::start();
+    let truth = Truth::start(&up.domain);
+    let t = truth.fresh();
+    assert_eq!(t.gripper_present, 1, "urcem-sim emulates the gripper");
+    let (idx, p0) = part(&t, "part_0");
+    assert!((p0[0] + 0.28).abs() < 1e-6 && (p0[2] + 0.076).abs() < 1e-6, "part_0 starts in tray A: {p0:?}");
+    // open first (activates the gripper on first use)
+    let (o, v) = up.grip("open");
+    assert!(o.status.success(), "grip open: {v}");
+    let t_pick = Instant::now();
+    let approach = up.goto("approach A0", [-0.28, -0.45, 0.10]);
+    let descend = up.goto("grasp A0", [-0.28, -0.45, -0.041]);
+    let (o, v) = up.grip("close");
+    assert!(o.status.success() && v["state"] == "gripped" && v["obj"] == 2, "grip close: {v}; logs in {}", up.out.display());
+    let close_s = v["wall_s"].as_f64().unwrap_or(f64::NAN);
+    let t = truth.fresh();
+    assert_eq!(t.held_body, idx as i32, "part_0 held in the truth");
+    assert_eq!(t.gripper_obj, 2);
+    // 30 mm, plus the box's projection on a finger axis turned or tilted within the 0.02 rad orientation tolerance
+    // (urcem-sim takes the box's whole extent along the axis, its 100 mm height too: up to 0.02 · 130 mm)
+    assert!(
+        (0.030..0.033).contains(&t.gripper_opening_m),
+        "fingers stopped at the part's 30 mm: {}",
+        t.gripper_opening_m
+    );
+    let z_grasped = part(&t, "part_0").1[2];
+    let lift = up.goto("lift A0", [-0.28, -0.45, 0.10]);
+    let t = truth.fresh();
+    let (_, p) = part(&t, "part_0");
+    assert!((p[2] - z_grasped - 0.141).abs() < 0.003, "part_0 lifted with the TCP: z {} from {z_grasped}", p[2]);
+    let carry = up.goto("carry", [0.0, -0.40, 0.30]);
+    let t = truth.fresh();
+    assert_eq!(t.held_body, idx as i32, "still held over the post");
+    assert!(part(&t, "part_0").1[2] > 0.2, "carried high");
+    let approach_b = up.goto("approach B0", [0.22, -0.45, 0.10]);
+    let place = up.goto("place B0", [0.22, -0.45, -0.041]);
+    let (o, v) = up.grip("open");
+    assert!(o.status.success() && v["state"] == "reached", "grip open: {v}");
+    let open_s = v["wall_s"].as_f64().unwrap_or(f64::NAN);
+    let retreat = up.goto("retreat B0", [0.22, -0.45, 0.10]);
+    let t = truth.fresh();
+    assert_eq!(t.held_body, NO_BODY, "released");
+    let (_, p) = part(&t, "part_0");
+    let want = [0.22, -0.45, -0.076];
+    for k in 0..3 {
+        assert!((p[k] - want[k]).abs() < 0.003, "part_0 in tray B at {want:?}: {p:?}");
+    }
+    eprintln!(
+        "pick and place of part_0: {:.1} s (approach {approach:.1}, descend {descend:.1}, close {close_s:.2}, lift {lift:.1}, \
+         carry {carry:.1}, approach B {approach_b:.1}, place {place:.1}, open {open_s:.2}, retreat {retreat:.1})",
+        t_pick.elapsed().as_secs_f64()
+    );
+}
