@@ -97,11 +97,15 @@ pub fn run(a: GripArgs) -> anyhow::Result<u8> {
     let refused = |e: &RobotiqError| {
         matches!(
             e,
-            RobotiqError::NotAcked { .. } | RobotiqError::Fault { .. } | RobotiqError::NotActive { .. }
+            RobotiqError::NotAcked { .. }
+                | RobotiqError::Fault { .. }
+                | RobotiqError::NotActive { .. }
         )
     };
     let started = (|| -> Result<(), RobotiqError> {
-        if g.get(drivers::robotiq::protocol::Var::Sta)? != drivers::robotiq::protocol::status::ACTIVE {
+        if g.get(drivers::robotiq::protocol::Var::Sta)?
+            != drivers::robotiq::protocol::status::ACTIVE
+        {
             if !a.json {
                 eprintln!("activating the gripper at {addr} (its fingers move)");
             }
@@ -112,7 +116,16 @@ pub fn run(a: GripArgs) -> anyhow::Result<u8> {
     match started {
         Ok(()) => {}
         Err(e) if refused(&e) => {
-            report(&a, what, addr, pos, "rejected", None, t0, Some(&e.to_string()));
+            report(
+                &a,
+                what,
+                addr,
+                pos,
+                "rejected",
+                None,
+                t0,
+                Some(&e.to_string()),
+            );
             return Ok(EXIT_REJECTED);
         }
         Err(e) => return Err(e.into()),
@@ -133,15 +146,42 @@ pub fn run(a: GripArgs) -> anyhow::Result<u8> {
                 (false, Obj::AtPosition) if what == "close" => "closed_on_nothing",
                 (false, _) => "stopped_by_object",
             };
-            report(&a, what, addr, pos, state, Some((end.pos, end.obj)), t0, None);
+            report(
+                &a,
+                what,
+                addr,
+                pos,
+                state,
+                Some((end.pos, end.obj)),
+                t0,
+                None,
+            );
             Ok(if ok { 0 } else { EXIT_NOT_REACHED })
         }
         Err(e @ RobotiqError::Deadline { .. }) => {
-            report(&a, what, addr, pos, "timeout", None, t0, Some(&e.to_string()));
+            report(
+                &a,
+                what,
+                addr,
+                pos,
+                "timeout",
+                None,
+                t0,
+                Some(&e.to_string()),
+            );
             Ok(EXIT_NOT_REACHED)
         }
         Err(e) if refused(&e) => {
-            report(&a, what, addr, pos, "failed", None, t0, Some(&e.to_string()));
+            report(
+                &a,
+                what,
+                addr,
+                pos,
+                "failed",
+                None,
+                t0,
+                Some(&e.to_string()),
+            );
             Ok(EXIT_NOT_REACHED)
         }
         Err(e) => Err(e.into()),

@@ -40,7 +40,11 @@ fn every_pose_of_the_pick_place_cycle_is_reachable_keeping_the_safety_distance()
     let q_max: [f64; 6] = std::array::from_fn(|j| lim[j][1]);
     let mut q: [f64; 6] = s.start_q.clone().try_into().unwrap();
     let mut poses = Vec::new();
-    for (from, to) in SLOTS_A.iter().zip(SLOTS_B).chain(SLOTS_B.iter().zip(SLOTS_A)) {
+    for (from, to) in SLOTS_A
+        .iter()
+        .zip(SLOTS_B)
+        .chain(SLOTS_B.iter().zip(SLOTS_A))
+    {
         let [fx, fy] = *from;
         let [tx, ty] = to;
         poses.extend([
@@ -60,5 +64,8 @@ fn every_pose_of_the_pick_place_cycle_is_reachable_keeping_the_safety_distance()
         least = least.min(r.clearance);
         q = r.q;
     }
-    eprintln!("least clearance beyond the safety distance: {:.1} mm", least * 1e3);
+    eprintln!(
+        "least clearance beyond the safety distance: {:.1} mm",
+        least * 1e3
+    );
 }

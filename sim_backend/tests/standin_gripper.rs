@@ -49,7 +49,10 @@ fn with_gripper(mut h: SimHandle, g: GripperSim) -> (SimHandle, SocketAddr) {
 }
 
 fn manual() -> (SimHandle, SocketAddr) {
-    with_gripper(server::start(cfg(Pacing::Manual)).unwrap(), GripperSim::default())
+    with_gripper(
+        server::start(cfg(Pacing::Manual)).unwrap(),
+        GripperSim::default(),
+    )
 }
 
 /// A raw connection: send lines, read replies exactly as they come.
@@ -61,7 +64,8 @@ struct Raw {
 impl Raw {
     fn connect(addr: SocketAddr) -> Raw {
         let s = TcpStream::connect(addr).unwrap();
-        s.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+        s.set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
         Raw { s, buf: Vec::new() }
     }
 
@@ -72,21 +76,25 @@ impl Raw {
     }
 
     fn reply(&mut self) -> String {
-        wait_for("a reply from the gripper socket", Duration::from_secs(5), || {
-            if self.buf.starts_with(b"ack") {
-                self.buf.drain(..3);
-                return Some("ack".to_string());
-            }
-            if let Some(i) = self.buf.iter().position(|b| *b == b'\n') {
-                let l: Vec<u8> = self.buf.drain(..=i).collect();
-                return Some(String::from_utf8(l).unwrap());
-            }
-            let mut chunk = [0u8; 4096];
-            if let Ok(n) = self.s.read(&mut chunk) {
-                self.buf.extend_from_slice(&chunk[..n]);
-            }
-            None
-        })
+        wait_for(
+            "a reply from the gripper socket",
+            Duration::from_secs(5),
+            || {
+                if self.buf.starts_with(b"ack") {
+                    self.buf.drain(..3);
+                    return Some("ack".to_string());
+                }
+                if let Some(i) = self.buf.iter().position(|b| *b == b'\n') {
+                    let l: Vec<u8> = self.buf.drain(..=i).collect();
+                    return Some(String::from_utf8(l).unwrap());
+                }
+                let mut chunk = [0u8; 4096];
+                if let Ok(n) = self.s.read(&mut chunk) {
+                    self.buf.extend_from_slice(&chunk[..n]);
+                }
+                None
+            },
+        )
     }
 }
 
@@ -131,7 +139,14 @@ fn activation_goes_from_sta_0_through_1_to_3_and_ack_has_no_newline() {
 fn every_variable_is_set_and_read_back_and_read_only_ones_refuse_a_set() {
     let (h, addr) = manual();
     let mut r = Raw::connect(addr);
-    for (v, x) in [("FOR", 77), ("SPE", 12), ("MOD", 1), ("ARD", 1), ("GTO", 0), ("ATR", 0)] {
+    for (v, x) in [
+        ("FOR", 77),
+        ("SPE", 12),
+        ("MOD", 1),
+        ("ARD", 1),
+        ("GTO", 0),
+        ("ATR", 0),
+    ] {
         assert_eq!(r.ask(&format!("SET {v} {x}")), "ack", "{v}");
         assert_eq!(r.ask(&format!("GET {v}")), format!("{v} {x}\n"));
     }
@@ -165,13 +180,24 @@ fn a_full_stroke_takes_the_time_spe_maps_to_on_simulated_time() {
     let mut r = Raw::connect(addr);
     r.ask("SET ACT 1");
     h.shared.step(260);
-    for (spe, seconds) in [(255u8, 0.050 / 0.150), (0, 0.050 / 0.020), (128, 0.050 / (0.02 + 0.13 * 128.0 / 255.0))] {
-        let (from, to) = if r.ask("GET POS") == "POS 0\n" { (0, 255) } else { (255, 0) };
+    for (spe, seconds) in [
+        (255u8, 0.050 / 0.150),
+        (0, 0.050 / 0.020),
+        (128, 0.050 / (0.02 + 0.13 * 128.0 / 255.0)),
+    ] {
+        let (from, to) = if r.ask("GET POS") == "POS 0\n" {
+            (0, 255)
+        } else {
+            (255, 0)
+        };
         assert_eq!(r.ask(&format!("SET POS {to} SPE {spe} GTO 1")), "ack");
         let n = step_until(&h.shared, 5000, || r.ask("GET OBJ") == "OBJ 3\n");
         assert_eq!(r.ask("GET POS"), format!("POS {to}\n"), "from {from}");
         let t = n as f64 * 0.002;
-        assert!((t - seconds).abs() <= 0.004, "SPE {spe}: {t:.3} s, expected {seconds:.3} s");
+        assert!(
+            (t - seconds).abs() <= 0.004,
+            "SPE {spe}: {t:.3} s, expected {seconds:.3} s"
+        );
         eprintln!("SPE {spe}: a full stroke in {t:.3} s of simulated time");
     }
 }
@@ -180,7 +206,18 @@ fn a_full_stroke_takes_the_time_spe_maps_to_on_simulated_time() {
 fn junk_unknown_variables_huge_lines_and_floods_get_question_marks_and_the_connection_survives() {
     let (h, addr) = manual();
     let mut r = Raw::connect(addr);
-    for junk in ["FOO", "GET XYZ", "GET", "SET", "SET POS", "SET POS 256", "SET POS -3", "SET POS abc", "get pos", "\u{7f}\u{1}"] {
+    for junk in [
+        "FOO",
+        "GET XYZ",
+        "GET",
+        "SET",
+        "SET POS",
+        "SET POS 256",
+        "SET POS -3",
+        "SET POS abc",
+        "get pos",
+        "\u{7f}\u{1}",
+    ] {
         assert_eq!(r.ask(junk), "?\n", "{junk:?}");
     }
     // an empty line is not answered: the next reply is the GET's
@@ -204,21 +241,29 @@ fn junk_unknown_variables_huge_lines_and_floods_get_question_marks_and_the_conne
 #[test]
 fn more_than_max_connections_are_closed_and_the_first_ones_keep_working() {
     let (_h, addr) = manual();
-    let mut open: Vec<Raw> = (0..gripper::MAX_CONNECTIONS).map(|_| Raw::connect(addr)).collect();
+    let mut open: Vec<Raw> = (0..gripper::MAX_CONNECTIONS)
+        .map(|_| Raw::connect(addr))
+        .collect();
     for r in &mut open {
         assert_eq!(r.ask("GET STA"), "STA 0\n");
     }
     let mut extra = TcpStream::connect(addr).unwrap();
-    extra.set_read_timeout(Some(Duration::from_millis(100))).unwrap();
+    extra
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
     let _ = extra.write_all(b"GET STA\n");
-    wait_until("the extra connection closed", Duration::from_secs(5), || {
-        let mut c = [0u8; 16];
-        match extra.read(&mut c) {
-            Ok(0) => true,
-            Ok(_) => panic!("the connection beyond the limit was answered"),
-            Err(e) => e.kind() == std::io::ErrorKind::ConnectionReset,
-        }
-    });
+    wait_until(
+        "the extra connection closed",
+        Duration::from_secs(5),
+        || {
+            let mut c = [0u8; 16];
+            match extra.read(&mut c) {
+                Ok(0) => true,
+                Ok(_) => panic!("the connection beyond the limit was answered"),
+                Err(e) => e.kind() == std::io::ErrorKind::ConnectionReset,
+            }
+        },
+    );
     assert_eq!(open[0].ask("GET STA"), "STA 0\n");
 }
 
@@ -239,11 +284,15 @@ fn ik(scene: &Scene, seed: &[f64; 6], p: DVec3) -> [f64; 6] {
 }
 
 #[test]
-fn closing_on_a_part_at_its_grasp_pose_grips_it_it_moves_with_the_tcp_and_lands_in_tray_b_when_opened() {
+fn closing_on_a_part_at_its_grasp_pose_grips_it_it_moves_with_the_tcp_and_lands_in_tray_b_when_opened()
+ {
     let scene = pick_place();
     let g = GripperSim::for_scene(&scene);
     let model = SceneModel::new(scene.clone()).unwrap();
-    let (h, addr) = with_gripper(server::start_with_model(cfg(Pacing::Manual), Box::new(model)).unwrap(), g);
+    let (h, addr) = with_gripper(
+        server::start_with_model(cfg(Pacing::Manual), Box::new(model)).unwrap(),
+        g,
+    );
     let start: [f64; 6] = scene.start_q.clone().try_into().unwrap();
     let grasp = DVec3::new(-0.28, -0.45, -0.041);
     let q_grasp = ik(&scene, &start, grasp);
@@ -269,7 +318,10 @@ fn closing_on_a_part_at_its_grasp_pose_grips_it_it_moves_with_the_tcp_and_lands_
     let n = step_until(&h.shared, 1000, || r.ask("GET OBJ") != "OBJ 0\n");
     assert_eq!(r.ask("GET OBJ"), "OBJ 2\n");
     assert_eq!(r.ask("GET POS"), format!("POS {}\n", pos_of(0.030)));
-    eprintln!("closed on part_0 in {:.3} s of simulated time", n as f64 * 0.002);
+    eprintln!(
+        "closed on part_0 in {:.3} s of simulated time",
+        n as f64 * 0.002
+    );
     let snap = h.shared.latest();
     let t = snap.gripper.as_ref().unwrap();
     assert_eq!(t.held, Some(0));
@@ -290,7 +342,11 @@ fn closing_on_a_part_at_its_grasp_pose_grips_it_it_moves_with_the_tcp_and_lands_
     h.shared.step(1);
     let f = sim_backend::standin::truthpub::frame(&h.shared.latest());
     let b = f.bodies()[held as usize];
-    assert!((b.pos[2] - z0 - 0.141).abs() < 1e-3, "part at z {} after a 141 mm lift from {z0}", b.pos[2]);
+    assert!(
+        (b.pos[2] - z0 - 0.141).abs() < 1e-3,
+        "part at z {} after a 141 mm lift from {z0}",
+        b.pos[2]
+    );
 
     // placed in tray B and opened: released where it is, standing on tray B's floor
     h.shared.ctrl().teleport(q_place);
@@ -303,7 +359,11 @@ fn closing_on_a_part_at_its_grasp_pose_grips_it_it_moves_with_the_tcp_and_lands_
     let b = f.bodies()[held as usize];
     let want = [0.22, -0.45, -0.076];
     for k in 0..3 {
-        assert!((b.pos[k] - want[k]).abs() < 2e-3, "part_0 at {:?}, expected {want:?}", b.pos);
+        assert!(
+            (b.pos[k] - want[k]).abs() < 2e-3,
+            "part_0 at {:?}, expected {want:?}",
+            b.pos
+        );
     }
     // and stays there when the arm leaves
     h.shared.ctrl().teleport(q_lift);
@@ -319,7 +379,10 @@ fn the_client_activates_moves_and_waits_against_the_sim_in_real_time() {
         GripperSim::default(),
     );
     let mut g = RobotiqClient::connect(addr, Duration::from_secs(2)).unwrap();
-    assert!(matches!(g.move_to(255, 255, 0), Err(RobotiqError::NotActive { sta: 0, .. })));
+    assert!(matches!(
+        g.move_to(255, 255, 0),
+        Err(RobotiqError::NotActive { sta: 0, .. })
+    ));
     g.activate(Duration::from_secs(5)).unwrap();
     assert_eq!(g.get(Var::Sta).unwrap(), status::ACTIVE);
     g.move_to(255, 255, 128).unwrap();
@@ -329,7 +392,10 @@ fn the_client_activates_moves_and_waits_against_the_sim_in_real_time() {
     g.move_to(100, 0, 0).unwrap();
     let e = g.wait_motion(Duration::from_millis(50)).unwrap_err();
     assert!(matches!(e, RobotiqError::Deadline { .. }), "{e}");
-    assert!(e.to_string().contains("did not end its motion within"), "{e}");
+    assert!(
+        e.to_string().contains("did not end its motion within"),
+        "{e}"
+    );
     let end = g.wait_motion(Duration::from_secs(5)).unwrap();
     assert_eq!((end.pos, end.obj), (100, Obj::AtPosition));
     let s = g.state().unwrap();
@@ -366,11 +432,17 @@ fn client_errors_name_the_address_and_what_went_wrong() {
     let mut g = RobotiqClient::connect(sa, Duration::from_millis(200)).unwrap();
     let e = g.get(Var::Pos).unwrap_err();
     assert!(matches!(e, RobotiqError::Timeout { .. }), "{e}");
-    assert!(e.to_string().contains("GET POS") && e.to_string().contains(&sa.to_string()), "{e}");
+    assert!(
+        e.to_string().contains("GET POS") && e.to_string().contains(&sa.to_string()),
+        "{e}"
+    );
     let mut g = RobotiqClient::connect(ra, Duration::from_secs(2)).unwrap();
     let e = g.set(&[(Var::Act, 1)]).unwrap_err();
     assert!(matches!(e, RobotiqError::NotAcked { .. }), "{e}");
-    assert!(e.to_string().contains("SET ACT 1") && e.to_string().contains("`?`"), "{e}");
+    assert!(
+        e.to_string().contains("SET ACT 1") && e.to_string().contains("`?`"),
+        "{e}"
+    );
     let e = g.get(Var::Sta).unwrap_err();
     assert!(e.to_string().contains("answered `?` to `GET STA`"), "{e}");
     stop.store(true, std::sync::atomic::Ordering::Relaxed);

@@ -41,7 +41,16 @@ impl Up {
         let out = std::env::temp_dir().join(format!("urcem-e2e-up-pick-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&out);
         let child = Command::new(urcem())
-            .args(["up", "--sim", "--quiet", "--no-record", "--scene", "pick_place", "--bind", ADDR])
+            .args([
+                "up",
+                "--sim",
+                "--quiet",
+                "--no-record",
+                "--scene",
+                "pick_place",
+                "--bind",
+                ADDR,
+            ])
             .args(["--domain", &domain, "--out"])
             .arg(&out)
             .current_dir(repo())
@@ -51,9 +60,11 @@ impl Up {
             .spawn()
             .expect("starting urcem up");
         let up = Up { child, domain, out };
-        wait_until("urcem up to answer `urcem task status`", Duration::from_secs(60), || {
-            up.task(&["status"], true).status.success()
-        });
+        wait_until(
+            "urcem up to answer `urcem task status`",
+            Duration::from_secs(60),
+            || up.task(&["status"], true).status.success(),
+        );
         up
     }
 
@@ -64,14 +75,28 @@ impl Up {
         if domain {
             c.args(["--domain", &self.domain]);
         }
-        c.current_dir(repo()).env("RUST_LOG", "warn").output().expect("running urcem task")
+        c.current_dir(repo())
+            .env("RUST_LOG", "warn")
+            .output()
+            .expect("running urcem task")
     }
 
     /// `urcem task goto --pose X,Y,Z,0,1,0,0 --wait`: reached, or the test fails.
     fn goto(&self, what: &str, p: [f64; 3]) -> f64 {
         let pose = format!("{},{},{},0,1,0,0", p[0], p[1], p[2]);
         let t0 = Instant::now();
-        let o = self.task(&["goto", "--pose", &pose, "--wait", "--json", "--timeout", "40"], true);
+        let o = self.task(
+            &[
+                "goto",
+                "--pose",
+                &pose,
+                "--wait",
+                "--json",
+                "--timeout",
+                "40",
+            ],
+            true,
+        );
         let v = json_of(&o);
         assert!(
             o.status.success() && v["state"] == "reached",
@@ -85,7 +110,10 @@ impl Up {
     /// `urcem task grip ACTION --wait --json --gripper ADDR:63352`.
     fn grip(&self, action: &str) -> (Output, Value) {
         let gripper = format!("{ADDR}:63352");
-        let o = self.task(&["grip", action, "--wait", "--json", "--gripper", &gripper], false);
+        let o = self.task(
+            &["grip", action, "--wait", "--json", "--gripper", &gripper],
+            false,
+        );
         let v = json_of(&o);
         (o, v)
     }
@@ -106,7 +134,10 @@ impl Drop for Up {
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
-        eprintln!("urcem up did not stop on SIGTERM; logs in {}", self.out.display());
+        eprintln!(
+            "urcem up did not stop on SIGTERM; logs in {}",
+            self.out.display()
+        );
     }
 }
 
@@ -134,7 +165,9 @@ impl Truth {
         let (l, s, d) = (last.clone(), stop.clone(), domain.to_string());
         let thread = std::thread::spawn(move || {
             let node = Domain::new(&d).unwrap().node("e2e-pick-truth").unwrap();
-            let mut sub = node.subscriber_with_buffer::<WorldTruth>(shm_types::ipc::MAX_BUFFER).unwrap();
+            let mut sub = node
+                .subscriber_with_buffer::<WorldTruth>(shm_types::ipc::MAX_BUFFER)
+                .unwrap();
             while !s.load(Ordering::Relaxed) {
                 while let Ok(Some(x)) = sub.next_frame() {
                     *l.lock().unwrap() = Some(x);
@@ -142,13 +175,19 @@ impl Truth {
                 std::thread::sleep(Duration::from_millis(5));
             }
         });
-        Self { last, stop, thread: Some(thread) }
+        Self {
+            last,
+            stop,
+            thread: Some(thread),
+        }
     }
 
     /// A frame newer than now.
     fn fresh(&self) -> WorldTruth {
         *self.last.lock().unwrap() = None;
-        wait_for("a WorldTruth frame", Duration::from_secs(5), || *self.last.lock().unwrap())
+        wait_for("a WorldTruth frame", Duration::from_secs(5), || {
+            *self.last.lock().unwrap()
+        })
     }
 }
 
@@ -177,7 +216,10 @@ fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leave
     let t = truth.fresh();
     assert_eq!(t.gripper_present, 1, "urcem-sim emulates the gripper");
     let (idx, p0) = part(&t, "part_0");
-    assert!((p0[0] + 0.28).abs() < 1e-6 && (p0[2] + 0.076).abs() < 1e-6, "part_0 starts in tray A: {p0:?}");
+    assert!(
+        (p0[0] + 0.28).abs() < 1e-6 && (p0[2] + 0.076).abs() < 1e-6,
+        "part_0 starts in tray A: {p0:?}"
+    );
     // open first (activates the gripper on first use)
     let (o, v) = up.grip("open");
     assert!(o.status.success(), "grip open: {v}");
@@ -185,7 +227,11 @@ fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leave
     let approach = up.goto("approach A0", [-0.28, -0.45, 0.10]);
     let descend = up.goto("grasp A0", [-0.28, -0.45, -0.041]);
     let (o, v) = up.grip("close");
-    assert!(o.status.success() && v["state"] == "gripped" && v["obj"] == 2, "grip close: {v}; logs in {}", up.out.display());
+    assert!(
+        o.status.success() && v["state"] == "gripped" && v["obj"] == 2,
+        "grip close: {v}; logs in {}",
+        up.out.display()
+    );
     let close_s = v["wall_s"].as_f64().unwrap_or(f64::NAN);
     let t = truth.fresh();
     assert_eq!(t.held_body, idx as i32, "part_0 held in the truth");
@@ -201,7 +247,11 @@ fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leave
     let lift = up.goto("lift A0", [-0.28, -0.45, 0.10]);
     let t = truth.fresh();
     let (_, p) = part(&t, "part_0");
-    assert!((p[2] - z_grasped - 0.141).abs() < 0.003, "part_0 lifted with the TCP: z {} from {z_grasped}", p[2]);
+    assert!(
+        (p[2] - z_grasped - 0.141).abs() < 0.003,
+        "part_0 lifted with the TCP: z {} from {z_grasped}",
+        p[2]
+    );
     let carry = up.goto("carry", [0.0, -0.40, 0.30]);
     let t = truth.fresh();
     assert_eq!(t.held_body, idx as i32, "still held over the post");
@@ -209,7 +259,10 @@ fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leave
     let approach_b = up.goto("approach B0", [0.22, -0.45, 0.10]);
     let place = up.goto("place B0", [0.22, -0.45, -0.041]);
     let (o, v) = up.grip("open");
-    assert!(o.status.success() && v["state"] == "reached", "grip open: {v}");
+    assert!(
+        o.status.success() && v["state"] == "reached",
+        "grip open: {v}"
+    );
     let open_s = v["wall_s"].as_f64().unwrap_or(f64::NAN);
     let retreat = up.goto("retreat B0", [0.22, -0.45, 0.10]);
     let t = truth.fresh();
@@ -217,7 +270,10 @@ fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leave
     let (_, p) = part(&t, "part_0");
     let want = [0.22, -0.45, -0.076];
     for k in 0..3 {
-        assert!((p[k] - want[k]).abs() < 0.003, "part_0 in tray B at {want:?}: {p:?}");
+        assert!(
+            (p[k] - want[k]).abs() < 0.003,
+            "part_0 in tray B at {want:?}: {p:?}"
+        );
     }
     eprintln!(
         "pick and place of part_0: {:.1} s (approach {approach:.1}, descend {descend:.1}, close {close_s:.2}, lift {lift:.1}, \

@@ -32,7 +32,9 @@ pub const POLL: Duration = Duration::from_millis(10);
 #[non_exhaustive]
 pub enum RobotiqError {
     /// TCP connect failed or timed out.
-    #[error("cannot connect to the gripper socket at {addr}: {source} (is the Robotiq URCap installed and the robot on?)")]
+    #[error(
+        "cannot connect to the gripper socket at {addr}: {source} (is the Robotiq URCap installed and the robot on?)"
+    )]
     Connect {
         /// Address.
         addr: SocketAddr,
@@ -96,7 +98,9 @@ pub enum RobotiqError {
         doing: &'static str,
     },
     /// A wait ran past its deadline.
-    #[error("the gripper at {addr} did not {what} within {waited:?} (STA {sta}, POS {pos}, OBJ {obj}, FLT {flt})")]
+    #[error(
+        "the gripper at {addr} did not {what} within {waited:?} (STA {sta}, POS {pos}, OBJ {obj}, FLT {flt})"
+    )]
     Deadline {
         /// Address.
         addr: SocketAddr,
@@ -252,7 +256,10 @@ impl RobotiqClient {
                 return Ok(NOT_UNDERSTOOD.into());
             }
             if self.buf.len() > MAX_LINE {
-                let reply: String = String::from_utf8_lossy(&self.buf).chars().take(80).collect();
+                let reply: String = String::from_utf8_lossy(&self.buf)
+                    .chars()
+                    .take(80)
+                    .collect();
                 self.buf.clear();
                 return Err(RobotiqError::NotAcked {
                     addr: self.addr,

@@ -213,12 +213,15 @@ pub fn parse_request(line: &str) -> Option<Request> {
             words.next().is_none().then_some(Request::Get(v))
         }
         "SET" => {
-            let mut pairs = Vec::new();
-            loop {
-                let Some(name) = words.next() else { break };
-                let v = Var::parse(name).filter(|v| v.writable())?;
-                let value: u16 = words.next()?.parse().ok()?;
-                if value > v.max() as u16 || pairs.len() == MAX_SET_VARS {
+            let words: Vec<&str> = words.take(2 * MAX_SET_VARS + 1).collect();
+            if words.len() % 2 == 1 {
+                return None;
+            }
+            let mut pairs = Vec::with_capacity(words.len() / 2);
+            for w in words.chunks(2) {
+                let v = Var::parse(w[0]).filter(|v| v.writable())?;
+                let value: u16 = w[1].parse().ok()?;
+                if value > v.max() as u16 {
                     return None;
                 }
                 pairs.push((v, value as u8));
@@ -254,7 +257,9 @@ pub fn get_reply(v: Var, value: u8) -> String {
 #[non_exhaustive]
 pub enum ReplyError {
     /// The gripper answered `?`: it did not understand, or cannot be read now (an emergency stop).
-    #[error("the gripper answered `?` to `GET {0}` (not understood, or unreadable now: emergency stop?)")]
+    #[error(
+        "the gripper answered `?` to `GET {0}` (not understood, or unreadable now: emergency stop?)"
+    )]
     NotUnderstood(&'static str),
     /// Another variable, or not `<VAR> <integer 0..255>`.
     #[error("unexpected reply `{reply}` to `GET {var}`")]

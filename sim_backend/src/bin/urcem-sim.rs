@@ -219,7 +219,10 @@ fn main() -> anyhow::Result<()> {
     } else {
         Some(
             std::net::TcpListener::bind((args.bind, args.gripper_port)).with_context(|| {
-                format!("binding the gripper socket {}:{}", args.bind, args.gripper_port)
+                format!(
+                    "binding the gripper socket {}:{}",
+                    args.bind, args.gripper_port
+                )
             })?,
         )
     };

@@ -56,7 +56,9 @@ pub fn opening_of(pos: u8) -> f64 {
 
 /// The position register of the pads' distance `opening` (m).
 pub fn pos_of(opening: f64) -> u8 {
-    (255.0 * (1.0 - opening / STROKE_M)).round().clamp(0.0, 255.0) as u8
+    (255.0 * (1.0 - opening / STROKE_M))
+        .round()
+        .clamp(0.0, 255.0) as u8
 }
 
 /// The fingers' speed at `SPE spe`, m/s.
@@ -78,7 +80,9 @@ impl PartState {
     pub fn extent_along(&self, d: DVec3) -> f64 {
         let h = self.part.half_extents;
         let r = self.pose.rot;
-        2.0 * (h.x * r.col(0).dot(d).abs() + h.y * r.col(1).dot(d).abs() + h.z * r.col(2).dot(d).abs())
+        2.0 * (h.x * r.col(0).dot(d).abs()
+            + h.y * r.col(1).dot(d).abs()
+            + h.z * r.col(2).dot(d).abs())
     }
 
     /// Its grasp point (base frame).
@@ -573,13 +577,19 @@ fn connection(stream: TcpStream, shared: &Shared) -> std::io::Result<()> {
         let reply = if too_long {
             too_long = false;
             if log.admit(Instant::now(), summarise) {
-                warn!(max = MAX_LINE, "gripper socket: a command line longer than {MAX_LINE} bytes");
+                warn!(
+                    max = MAX_LINE,
+                    "gripper socket: a command line longer than {MAX_LINE} bytes"
+                );
             }
             Some(format!("{NOT_UNDERSTOOD}\n"))
         } else {
             let line = String::from_utf8_lossy(&buf);
             let line = line.trim_end_matches(['\r', '\n']);
-            let reply = shared.ctrl().gripper_mut().and_then(|g| g.handle_line(line));
+            let reply = shared
+                .ctrl()
+                .gripper_mut()
+                .and_then(|g| g.handle_line(line));
             if reply.as_deref() == Some("?\n") && log.admit(Instant::now(), summarise) {
                 warn!(line = %Clipped(line, LOG_TEXT_MAX), "gripper socket: command not understood");
             }
