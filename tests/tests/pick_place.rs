@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 use shm_types::ipc::Domain;
 use shm_types::{NO_BODY, TruthBodyKind, WorldTruth};
+use sim_backend::world::Scene;
 use test_support::{bin_dir, repo, wait_for, wait_until};
 
 const ADDR: &str = "127.78.1.3";
@@ -226,6 +227,28 @@ fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leave
     let t_pick = Instant::now();
     let approach = up.goto("approach A0", [-0.28, -0.45, 0.10]);
     let descend = up.goto("grasp A0", [-0.28, -0.45, -0.041]);
+    // "reached" is judged on the measured joints and the planner's hold wanders (by millimetres, more on a loaded
+    // machine): wait for the true TCP within 1 mm before closing, as a program on a real arm waits for it to settle
+    let scene = Scene::load(&repo().join("config/scenes/pick_place.toml")).unwrap();
+    let settle = |what: &str, p: [f64; 3]| {
+        let goal = glam::DVec3::from_array(p);
+        let err = |t: &WorldTruth| (scene.robot.fk(&t.q).tcp_position - goal).length();
+        let at_claim = err(&truth.fresh());
+        let mut last = at_claim;
+        wait_until(
+            &format!("the true TCP within 1 mm of {what} (last {last:.4} m)"),
+            Duration::from_secs(5),
+            || {
+                last = err(&truth.fresh());
+                last <= 0.001
+            },
+        );
+        eprintln!(
+            "{what}: the true TCP {:.2} mm from it when the planner claimed it",
+            at_claim * 1e3
+        );
+    };
+    settle("the grasp pose", [-0.28, -0.45, -0.041]);
     let (o, v) = up.grip("close");
     assert!(
         o.status.success() && v["state"] == "gripped" && v["obj"] == 2,
@@ -258,6 +281,7 @@ fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leave
     assert!(part(&t, "part_0").1[2] > 0.2, "carried high");
     let approach_b = up.goto("approach B0", [0.22, -0.45, 0.10]);
     let place = up.goto("place B0", [0.22, -0.45, -0.041]);
+    settle("the place pose", [0.22, -0.45, -0.041]);
     let (o, v) = up.grip("open");
     assert!(
         o.status.success() && v["state"] == "reached",
@@ -269,9 +293,11 @@ fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leave
     assert_eq!(t.held_body, NO_BODY, "released");
     let (_, p) = part(&t, "part_0");
     let want = [0.22, -0.45, -0.076];
-    for k in 0..3 {
+    // where the TCP let it go: within the 1 mm settling at the grasp and at the release, plus what the hold wandered
+    // during the 0.15 s of closing and opening
+    for (k, tol) in [0.004, 0.004, 0.002].into_iter().enumerate() {
         assert!(
-            (p[k] - want[k]).abs() < 0.003,
+            (p[k] - want[k]).abs() < tol,
             "part_0 in tray B at {want:?}: {p:?}"
         );
     }
