@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use drivers::robotiq::protocol::{Obj, PORT};
-use drivers::robotiq::{RobotiqClient, RobotiqError};
+use drivers::robotiq::{GripEnd, RobotiqClient, RobotiqError};
 
 use crate::task::{EXIT_NOT_REACHED, EXIT_REJECTED};
 
@@ -136,27 +136,18 @@ pub fn run(a: GripArgs) -> anyhow::Result<u8> {
     }
     match g.wait_motion(timeout) {
         Ok(end) => {
-            let ok = match what {
-                "close" => end.obj == Obj::ObjectClosing,
-                _ => end.obj == Obj::AtPosition,
-            };
-            let state = match (ok, end.obj) {
-                (true, Obj::ObjectClosing) => "gripped",
-                (true, _) => "reached",
-                (false, Obj::AtPosition) if what == "close" => "closed_on_nothing",
-                (false, _) => "stopped_by_object",
-            };
+            let verdict = GripEnd::of(what == "close", &end);
             report(
                 &a,
                 what,
                 addr,
                 pos,
-                state,
+                verdict.name(),
                 Some((end.pos, end.obj)),
                 t0,
                 None,
             );
-            Ok(if ok { 0 } else { EXIT_NOT_REACHED })
+            Ok(if verdict.ok() { 0 } else { EXIT_NOT_REACHED })
         }
         Err(e @ RobotiqError::Deadline { .. }) => {
             report(

@@ -19,6 +19,10 @@ use shm_types::ipc::Subscriber;
 use shm_types::{JointState, OperatorKind, TaskCommand, TaskKind, TaskState, WorldTruth};
 
 use crate::{UrcemError, err};
+use drivers::robotiq::RobotiqClient;
+
+/// The Hand-E's stroke (m): the opening reported next to the position register.
+const HANDE_STROKE_M: f64 = 0.050;
 
 /// A wait's sleep: releases the GIL, then checks for signals; a signal's exception is kept for the caller.
 struct PyIdle<'py> {
@@ -60,6 +64,9 @@ pub struct Controller {
     client: Client,
     /// urcem-sim's truth, subscribed at the first `truth()`.
     truth: Option<Subscriber<WorldTruth>>,
+    /// The gripper socket (the Robotiq URCap's on the robot, urcem-sim's Hand-E), connected at the first `grip()`.
+    gripper_addr: Option<std::net::SocketAddr>,
+    gripper: Option<RobotiqClient>,
 }
 
 impl Controller {
@@ -154,12 +161,111 @@ fn rows(
 #[pymethods]
 impl Controller {
     #[new]
-    #[pyo3(signature = (domain = "urcem"))]
-    fn new(domain: &str) -> PyResult<Self> {
+    #[pyo3(signature = (domain = "urcem", gripper = None))]
+    fn new(domain: &str, gripper: Option<&str>) -> PyResult<Self> {
+        let gripper_addr = gripper
+            .map(|g| {
+                let with_port = if g.contains(':') {
+                    g.to_string()
+                } else {
+                    format!("{g}:{}", drivers::robotiq::protocol::PORT)
+                };
+                std::net::ToSocketAddrs::to_socket_addrs(&with_port)
+                    .ok()
+                    .and_then(|mut a| a.next())
+                    .ok_or_else(|| {
+                        UrcemError::new_err(format!("gripper `{g}`: expected HOST or HOST:PORT"))
+                    })
+            })
+            .transpose()?;
         Ok(Self {
             client: Client::connect(domain, "urcem-py").map_err(err)?,
             truth: None,
+            gripper_addr,
+            gripper: None,
         })
+    }
+
+    /// Moves the gripper's fingers over the Robotiq socket: `pos` 0 (open) .. 255 (closed), `close` true when it is
+    /// a close (judged on gripping an object). Activates the gripper first if it is not. With `wait` follows the
+    /// motion to its end: {"state": gripped | reached | closed_on_nothing | stopped_by_object | started, "pos",
+    /// "obj", "opening_m" (Hand-E), "wall_s"}.
+    #[pyo3(signature = (pos, close, speed, force, timeout, wait))]
+    fn grip<'py>(
+        &mut self,
+        py: Python<'py>,
+        pos: i64,
+        close: bool,
+        speed: f64,
+        force: f64,
+        timeout: f64,
+        wait: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let Some(addr) = self.gripper_addr else {
+            return Err(UrcemError::new_err(
+                "no gripper: make the Controller with gripper=\"HOST[:PORT]\" (the robot's address; urcem up --sim: its --bind)",
+            ));
+        };
+        let pos = u8::try_from(pos).map_err(|_| {
+            UrcemError::new_err(format!("pos {pos}: allowed 0 (open) to 255 (closed)"))
+        })?;
+        let frac = |name: &str, x: f64| {
+            if (0.0..=1.0).contains(&x) {
+                Ok((x * 255.0).round() as u8)
+            } else {
+                Err(UrcemError::new_err(format!(
+                    "{name} {x}: a fraction in [0, 1]"
+                )))
+            }
+        };
+        let (speed, force) = (frac("speed", speed)?, frac("force", force)?);
+        if !(timeout.is_finite() && timeout > 0.0 && timeout <= 600.0) {
+            return Err(UrcemError::new_err(format!(
+                "timeout {timeout}: allowed 0 < s ≤ 600"
+            )));
+        }
+        let deadline = Duration::from_secs_f64(timeout);
+        let slot = &mut self.gripper;
+        let t0 = std::time::Instant::now();
+        let r = py.detach(
+            || -> Result<Option<drivers::robotiq::MotionEnd>, drivers::robotiq::RobotiqError> {
+                if slot.is_none() {
+                    *slot = Some(RobotiqClient::connect(addr, Duration::from_secs(2))?);
+                }
+                let g = slot.as_mut().expect("connected above");
+                g.activate(deadline)?;
+                g.move_to(pos, speed, force)?;
+                if !wait {
+                    return Ok(None);
+                }
+                g.wait_motion(deadline).map(Some)
+            },
+        );
+        let end = match r {
+            Ok(e) => e,
+            Err(e) => {
+                // A broken connection is made again at the next call.
+                self.gripper = None;
+                return Err(err(e));
+            }
+        };
+        let d = PyDict::new(py);
+        match end {
+            None => d.set_item("state", "started")?,
+            Some(end) => {
+                let verdict = drivers::robotiq::GripEnd::of(close, &end);
+                d.set_item("state", verdict.name())?;
+                d.set_item("ok", verdict.ok())?;
+                d.set_item("pos", end.pos)?;
+                d.set_item("obj", end.obj.name())?;
+                d.set_item(
+                    "opening_m",
+                    HANDE_STROKE_M * (1.0 - f64::from(end.pos) / 255.0),
+                )?;
+            }
+        }
+        d.set_item("wall_s", t0.elapsed().as_secs_f64())?;
+        Ok(d)
     }
 
     /// The domain.
@@ -349,6 +455,19 @@ impl Controller {
         d.set_item("protective_stops", t.protective_stops)?;
         d.set_item("safety_mode", t.safety_mode)?;
         d.set_item("stamp_ns", t.header.stamp_ns)?;
+        if t.gripper_present != 0 {
+            d.set_item("finger_opening_m", t.gripper_opening_m)?;
+            d.set_item("held_body", t.held_body)?;
+        }
+        let bodies = pyo3::types::PyList::empty(py);
+        for b in t.bodies() {
+            let e = PyDict::new(py);
+            e.set_item("name", b.name_str())?;
+            e.set_item("kind", b.kind)?;
+            e.set_item("position", b.pos.to_vec())?;
+            bodies.append(e)?;
+        }
+        d.set_item("bodies", bodies)?;
         Ok(d)
     }
 

@@ -6,19 +6,13 @@ never from the planner's report.
 
 import math
 import os
-import signal
-import subprocess
-import tempfile
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import up_stack, wait_until
 
 import urcem
 from urcem.live import Controller, UrcemError
-
-REPO = Path(__file__).resolve().parents[2]
 
 # The TCP poses of three joint configurations around the cell's start, clear of its spheres (as the Rust e2e test).
 POSES_Q = [
@@ -28,50 +22,10 @@ POSES_Q = [
 ]
 
 
-def wait_until(what, timeout, cond, every=0.02):
-    deadline = time.monotonic() + timeout
-    while True:
-        v = cond()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout} s waiting for {what}")
-        time.sleep(every)
-
-
 @pytest.fixture(scope="module")
 def stack(urcem_bin):
-    domain = f"pylive{os.getpid()}"
-    out = Path(tempfile.mkdtemp(prefix="urcem-pylive-"))
-    env = dict(os.environ, RUST_LOG="warn", URCEM_CONFIG_DIR=str(REPO / "config"))
-    args = [str(urcem_bin), "up", "--sim", "--quiet", "--no-record", "--scene", "cell", "--bind", "127.78.3.1"]
-    child = subprocess.Popen(
-        [*args, "--domain", domain, "--out", str(out)],
-        cwd=REPO,
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.DEVNULL,
-    )
-    try:
-        arm = Controller(domain)
-
-        def answers():
-            if child.poll() is not None:
-                pytest.fail(f"urcem up exited with {child.returncode}; logs in {out}")
-            try:
-                return arm.status()
-            except UrcemError:
-                return None
-
-        wait_until("urcem up to publish its task status", 60, answers)
-        yield arm, out
-    finally:
-        child.send_signal(signal.SIGTERM)
-        try:
-            child.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
+    with up_stack(urcem_bin, "cell", "127.78.3.1") as (domain, out):
+        yield Controller(domain), out
 
 
 def pose_of(scene, q):

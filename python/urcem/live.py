@@ -89,8 +89,10 @@ def _nested(v: Any) -> bool:
 class Controller:
     """The stack of one iceoryx2 domain (``urcem up --domain``, default ``urcem``)."""
 
-    def __init__(self, domain: str = "urcem") -> None:
-        self._c = _Controller(domain)
+    def __init__(self, domain: str = "urcem", gripper: str | None = None) -> None:
+        """``gripper``: the Robotiq URCap socket, ``HOST[:PORT]`` (the robot's address, port 63352; with
+        ``urcem up --sim`` its ``--bind``), for :meth:`grip`."""
+        self._c = _Controller(domain, gripper)
 
     @property
     def domain(self) -> str:
@@ -160,6 +162,31 @@ class Controller:
     def joint_state(self) -> dict[str, Any]:
         """The servo's newest joint state: ``q``, ``qd``, ``qd_cmd``, ``servo_state``, ``robot_mode``, ..."""
         return self._c.joint_state()
+
+    def grip(
+        self,
+        action: str | int = "close",
+        speed: float = 1.0,
+        force: float = 0.5,
+        timeout: float = 10.0,
+        wait: bool = True,
+    ) -> dict[str, Any]:
+        """Open, close or move the gripper's fingers to a position (0 open .. 255 closed) over the Robotiq socket.
+
+        Activates it first when it is not. With ``wait`` returns when the motion ends: ``state`` is ``"gripped"``
+        (a close stopped by an object), ``"reached"``, ``"closed_on_nothing"`` or ``"stopped_by_object"``, ``ok``
+        whether that is what was asked; ``opening_m`` the Hand-E's opening. ``speed`` and ``force`` are fractions of
+        the gripper's ranges.
+        """
+        if action == "open":
+            pos, close = 0, False
+        elif action == "close":
+            pos, close = 255, True
+        elif isinstance(action, int) and not isinstance(action, bool):
+            pos, close = action, False
+        else:
+            raise UrcemError(f"grip action {action!r}: 'open', 'close' or a position 0..255")
+        return self._c.grip(pos, close, speed, force, timeout, wait)
 
     def truth(self) -> dict[str, Any]:
         """urcem-sim's truth (simulated arms only): true ``q``, ``qd``, ``min_clearance_m``, ``contact``, ...

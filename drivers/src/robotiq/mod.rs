@@ -153,6 +153,47 @@ pub struct MotionEnd {
     pub waited: Duration,
 }
 
+/// How a motion ended against what was asked: a close should grip an object, an open or a position should reach
+/// it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GripEnd {
+    /// Closed on an object (`OBJ 2`).
+    Gripped,
+    /// At the requested position.
+    Reached,
+    /// A close that reached its position: nothing between the fingers.
+    ClosedOnNothing,
+    /// An open or a position stopped by an object.
+    StoppedByObject,
+}
+
+impl GripEnd {
+    /// The verdict on `end` of a close (`close`) or of an open/position request.
+    pub fn of(close: bool, end: &MotionEnd) -> Self {
+        match (close, end.obj) {
+            (true, Obj::ObjectClosing) => Self::Gripped,
+            (true, _) => Self::ClosedOnNothing,
+            (false, Obj::AtPosition) => Self::Reached,
+            (false, _) => Self::StoppedByObject,
+        }
+    }
+
+    /// Ended as asked.
+    pub fn ok(self) -> bool {
+        matches!(self, Self::Gripped | Self::Reached)
+    }
+
+    /// Its name in outputs (`gripped`, `reached`, `closed_on_nothing`, `stopped_by_object`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Gripped => "gripped",
+            Self::Reached => "reached",
+            Self::ClosedOnNothing => "closed_on_nothing",
+            Self::StoppedByObject => "stopped_by_object",
+        }
+    }
+}
+
 /// A connection to the gripper socket.
 #[derive(Debug)]
 pub struct RobotiqClient {
