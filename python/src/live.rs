@@ -158,6 +158,8 @@ fn rows(
         .collect()
 }
 
+// The methods mirror the Python keyword arguments of `urcem.live.Controller` one to one.
+#[allow(clippy::too_many_arguments)]
 #[pymethods]
 impl Controller {
     #[new]
