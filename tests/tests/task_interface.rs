@@ -414,7 +414,7 @@ fn child_pid(parent: u32, name: &str) -> Option<i32> {
 #[test]
 fn urcem_up_restarts_a_killed_planner_and_servo_and_the_task_goes_on_to_its_pose() {
     let scene = cell();
-    let up = Up::start("supervise", "127.78.1.3");
+    let up = Up::start("supervise", "127.78.1.4");
     let truth = Feed::<WorldTruth>::start(&up.domain);
     let up_pid = up.child.id();
     let status = || json_of(&up.task(&["status", "--json"]))["current"].clone();
