@@ -69,6 +69,14 @@ pub fn detect(file: &Path, text: &str) -> Result<Kind, String> {
     ))
 }
 
+/// Every goal of the scene reachable within its tolerances keeping the safety distance (the planner refuses the
+/// scene otherwise), named with its file.
+fn goals_reachable(scene: &sim_backend::world::Scene) -> Result<(), String> {
+    let world = sim_backend::world::WorldModel::new(scene);
+    sim_backend::world::reach::check_scene_goals(scene, &world)
+        .map_err(|e| format!("{}: {e}", scene.path.display()))
+}
+
 /// Checks one file as `kind` with its owner's loader; the error names the file, the key and the allowed range.
 pub fn check(file: &Path, kind: Kind) -> Result<(), String> {
     match kind {
@@ -79,12 +87,13 @@ pub fn check(file: &Path, kind: Kind) -> Result<(), String> {
             .map(|_| ())
             .map_err(|e| e.to_string()),
         Kind::Scene => sim_backend::world::Scene::load(file)
-            .map(|_| ())
-            .map_err(|e| e.to_string()),
+            .map_err(|e| e.to_string())
+            .and_then(|s| goals_reachable(&s)),
         Kind::Planner => {
             let cfg = planner::config::PlannerConfig::load(file).map_err(|e| e.to_string())?;
             sim_backend::world::Scene::load(&cfg.scene)
-                .map(|_| ())
+                .map_err(|e| e.to_string())
+                .and_then(|s| goals_reachable(&s))
                 .map_err(|e| format!("{}: key `scene`: {e}", file.display()))
         }
     }
@@ -156,6 +165,55 @@ mod tests {
             let text = std::fs::read_to_string(&path).unwrap();
             assert_eq!(detect(&path, &text), Ok(k), "{f}");
             assert_eq!(check(&path, k), Ok(()), "{f}");
+        }
+    }
+
+    #[test]
+    fn every_shipped_scene_has_reachable_goals_and_an_unreachable_goal_is_named() {
+        let dir = repo("config/scenes");
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let path = e.unwrap().path();
+            if path.extension().is_some_and(|x| x == "toml") {
+                assert_eq!(check(&path, Kind::Scene), Ok(()), "{}", path.display());
+            }
+        }
+        // Goal 2 moved 5 m away, then into the centre of sphere_large: refused, naming the goal and why.
+        let tmp = std::env::temp_dir().join(format!("urcem-check-goals-{}", std::process::id()));
+        std::fs::create_dir_all(&tmp).unwrap();
+        let urdf = repo("assets/ur5e.urdf").canonicalize().unwrap();
+        let tool = repo("assets/robotiq_hande.toml").canonicalize().unwrap();
+        let text = std::fs::read_to_string(dir.join("collision_avoidance.toml"))
+            .unwrap()
+            .replace(
+                "\"../../assets/ur5e.urdf\"",
+                &format!("{:?}", urdf.display().to_string()),
+            )
+            .replace(
+                "\"robotiq_hande.toml\"",
+                &format!("{:?}", tool.display().to_string()),
+            );
+        for (i, (to, why)) in [
+            (
+                "position = [5.0, -0.686, 0.239]",
+                "no inverse kinematics solution",
+            ),
+            (
+                "position = [-0.15, -0.486, 0.309]",
+                "inside the safety distance of `sphere_large`",
+            ),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let bad = tmp.join(format!("unreachable-{i}.toml"));
+            std::fs::write(&bad, text.replace("position = [-0.3, -0.686, 0.239]", to)).unwrap();
+            let r = check(&bad, Kind::Scene);
+            let _ = std::fs::remove_file(&bad);
+            let err = r.unwrap_err();
+            assert!(
+                err.contains("goal 2 at") && err.contains(why) && err.contains("tolerances"),
+                "{err}"
+            );
         }
     }
 

@@ -345,6 +345,10 @@ impl Planner {
                 world.dof()
             )));
         }
+        // A goal nothing can reach would run the episode or the demo to its whole duration: refuse it here, where
+        // every loader (planner process, episodes, Python) builds its planner.
+        sim_backend::world::reach::check_scene_goals(scene, &world)
+            .map_err(|e| bad(e.to_string()))?;
         if p.order != bernstein::ORDER {
             return Err(bad(format!(
                 "planner.order = {} unsupported: only {}",

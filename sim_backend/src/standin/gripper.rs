@@ -16,7 +16,8 @@
 //! - `ATR 1` (auto-release) moves the fingers at the slowest speed to `ARD`'s side (1 open, 0 closed): `FLT 11`
 //!   meanwhile, `FLT 15` when done; a reset clears it.
 //! - A part is taken when the fingers close on it with the TCP within its grasp tolerance of its grasp point and
-//!   its width across the fingers smaller than their opening. It then moves rigidly with the TCP until the fingers
+//!   its width across the fingers smaller than their opening; the pads centre it between them along their closing
+//!   axis (it moves to the TCP's y = 0). It then moves rigidly with the TCP until the fingers
 //!   open; released, it drops straight down onto the highest box obstacle top under its centre (a simplification:
 //!   no physics, no tipping, no collision of parts with anything).
 
@@ -389,7 +390,11 @@ impl GripperSim {
                     self.opening = w;
                     self.moving = false;
                     self.obj = Obj::ObjectClosing;
-                    self.held = Some((i, tcp_iso.inverse().mul(&self.parts[i].pose)));
+                    // The pads push the part to the middle between them along their closing axis (the TCP's y),
+                    // as a parallel gripper does: an offset across the fingers does not carry over to the place.
+                    let mut rel = tcp_iso.inverse().mul(&self.parts[i].pose);
+                    rel.pos.y = 0.0;
+                    self.held = Some((i, rel));
                     info!(part = %self.parts[i].part.name, width_mm = w * 1e3, "gripper: part gripped");
                 }
             }

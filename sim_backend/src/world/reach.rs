@@ -237,3 +237,104 @@ fn clearances(world: &WorldModel, qs: &[[f64; 6]]) -> Vec<(f64, Option<String>)>
     }
     result
 }
+
+/// A scene goal that no pose within its tolerances can reach safely.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error(
+    "goal {goal} at ({:.3}, {:.3}, {:.3}): {why}; no pose within its tolerances ({:.1} mm, {:.3} rad) is reachable either",
+    position.x, position.y, position.z, pos_tolerance * 1e3, rot_tolerance
+)]
+pub struct GoalUnreachable {
+    /// The goal, counted from 1 as people count them.
+    pub goal: usize,
+    /// Its position, m.
+    pub position: DVec3,
+    /// Its tolerances, m and rad.
+    pub pos_tolerance: f64,
+    /// ...
+    pub rot_tolerance: f64,
+    /// Why its exact pose is not reachable.
+    pub why: Unreachable,
+}
+
+/// Checks a scene's goals in turn from its start joints, in the world model `world` of the scene (obstacles at
+/// their scene poses): each needs a pose within its tolerances that [`reach_pose`] accepts. The exact pose is tried
+/// first, then the pose moved by 90 % of its position tolerance along, and turned by 90 % of its orientation
+/// tolerance about, each axis of the goal frame, alone and combined (a sufficient search, not an exhaustive one: a
+/// goal it passes is reachable; one it refuses has no reachable pose among 49 spread over its tolerance region).
+pub fn check_goals(
+    world: &WorldModel,
+    start: &[f64; 6],
+    goals: &[super::Goal],
+) -> Result<(), GoalUnreachable> {
+    let limits = world.robot().position_limits();
+    let q_min: [f64; 6] = std::array::from_fn(|j| limits[j][0]);
+    let q_max: [f64; 6] = std::array::from_fn(|j| limits[j][1]);
+    let mut seed = *start;
+    for (i, g) in goals.iter().enumerate() {
+        let exact = reach_pose(world, &q_min, &q_max, &seed, g.position, g.orientation);
+        let why = match exact {
+            Ok(r) => {
+                seed = r.q;
+                continue;
+            }
+            Err(e @ (Unreachable::NotFinite | Unreachable::BadQuaternion { .. })) => {
+                return Err(GoalUnreachable {
+                    goal: i + 1,
+                    position: g.position,
+                    pos_tolerance: g.pos_tolerance,
+                    rot_tolerance: g.rot_tolerance,
+                    why: e,
+                });
+            }
+            Err(e) => e,
+        };
+        let axes = [
+            DVec3::X,
+            DVec3::Y,
+            DVec3::Z,
+            -DVec3::X,
+            -DVec3::Y,
+            -DVec3::Z,
+        ];
+        let q0 = g.orientation.normalize();
+        let shifts =
+            std::iter::once(DVec3::ZERO).chain(axes.iter().map(|a| *a * 0.9 * g.pos_tolerance));
+        let turns: Vec<DQuat> = std::iter::once(DQuat::IDENTITY)
+            .chain(
+                axes.iter()
+                    .map(|a| DQuat::from_axis_angle(*a, 0.9 * g.rot_tolerance)),
+            )
+            .collect();
+        let found = shifts
+            .flat_map(|d| turns.iter().map(move |t| (d, *t)))
+            .skip(1)
+            .find_map(|(d, t)| {
+                let o = q0 * t;
+                reach_pose(world, &q_min, &q_max, &seed, g.position + o * d, o).ok()
+            });
+        match found {
+            Some(r) => seed = r.q,
+            None => {
+                return Err(GoalUnreachable {
+                    goal: i + 1,
+                    position: g.position,
+                    pos_tolerance: g.pos_tolerance,
+                    rot_tolerance: g.rot_tolerance,
+                    why,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// [`check_goals`] for a scene's own goals (reach and offline tasks) from its start joints; push tasks and arms of
+/// another axis count pass.
+pub fn check_scene_goals(scene: &super::Scene, world: &WorldModel) -> Result<(), GoalUnreachable> {
+    if scene.task.kind == super::TaskKind::Push || scene.start_q.len() != 6 || world.dof() != 6 {
+        return Ok(());
+    }
+    let start: [f64; 6] = std::array::from_fn(|j| scene.start_q[j]);
+    check_goals(world, &start, &scene.task.goals)
+}
