@@ -276,48 +276,32 @@ impl Controller {
         self.client.domain().to_string()
     }
 
-    /// Reach TCP poses (each x, y, z, qw, qx, qy, qz in the base frame) in turn; the outcome dict.
-    #[pyo3(signature = (poses, tol_m, tol_rad, speed, timeout, wait))]
+    /// Reach `targets` in turn: TCP poses (`joints` false; x, y, z, qw, qx, qy, qz in the base frame) or joint
+    /// positions (`joints` true; 6 rad each); the outcome dict.
+    #[pyo3(signature = (targets, joints, tol_m, tol_rad, speed, timeout, wait))]
     fn reach<'py>(
         &mut self,
         py: Python<'py>,
-        poses: Vec<Vec<f64>>,
+        targets: Vec<Vec<f64>>,
+        joints: bool,
         tol_m: f64,
         tol_rad: f64,
         speed: f64,
         timeout: f64,
         wait: bool,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let r = rows("pose", poses, client::pose_row)?;
+        let (kind, r) = if joints {
+            (TaskKind::Joints, rows("q", targets, client::joints_row)?)
+        } else {
+            (TaskKind::Reach, rows("pose", targets, client::pose_row)?)
+        };
         let l = MotionLimits {
             pos_tolerance_m: tol_m,
             rot_tolerance_rad: tol_rad,
             speed,
             timeout_s: timeout,
         };
-        self.motion(py, TaskKind::Reach, &r, l, wait)
-    }
-
-    /// Reach joint positions (6 rad each) in turn; the outcome dict.
-    #[pyo3(signature = (joints, tol_m, tol_rad, speed, timeout, wait))]
-    fn joints<'py>(
-        &mut self,
-        py: Python<'py>,
-        joints: Vec<Vec<f64>>,
-        tol_m: f64,
-        tol_rad: f64,
-        speed: f64,
-        timeout: f64,
-        wait: bool,
-    ) -> PyResult<Bound<'py, PyAny>> {
-        let r = rows("q", joints, client::joints_row)?;
-        let l = MotionLimits {
-            pos_tolerance_m: tol_m,
-            rot_tolerance_rad: tol_rad,
-            speed,
-            timeout_s: timeout,
-        };
-        self.motion(py, TaskKind::Joints, &r, l, wait)
+        self.motion(py, kind, &r, l, wait)
     }
 
     /// Follow a mocap body at an offset (3 or 7 numbers) in its frame; the planner's first answer.

@@ -211,10 +211,14 @@ class _Controller:
         self, pos: int, close: bool, speed: float, force: float, timeout: float, wait: bool
     ) -> dict[str, Any]: ...
     def reach(
-        self, poses: list[list[float]], tol_m: float, tol_rad: float, speed: float, timeout: float, wait: bool
-    ) -> dict[str, Any]: ...
-    def joints(
-        self, joints: list[list[float]], tol_m: float, tol_rad: float, speed: float, timeout: float, wait: bool
+        self,
+        targets: list[list[float]],
+        joints: bool,
+        tol_m: float,
+        tol_rad: float,
+        speed: float,
+        timeout: float,
+        wait: bool,
     ) -> dict[str, Any]: ...
     def follow(self, body: str, offset: list[float] | None, tol_m: float, tol_rad: float) -> dict[str, Any]: ...
     def hold(self) -> dict[str, Any]: ...

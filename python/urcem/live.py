@@ -110,10 +110,10 @@ class Controller:
         """Move the TCP to a pose ``[x, y, z, qw, qx, qy, qz]`` in the base frame (or through a list of up to 8).
 
         With ``wait`` returns when the task ends (reached, failed, preempted, ...), else once it was accepted.
-        ``timeout`` s (0: none) fails the task unreached; ``speed`` is a fraction of the joint speed limits.
+        ``timeout`` s (0: none) fails the task unreached; ``speed`` is a fraction of the joint speed limits (only 1
+        is implemented: a lower one is rejected).
         """
-        rows = _rows(pose, 7, "pose")
-        return Outcome.from_dict(self._c.reach(rows, tol_m, tol_rad, speed, timeout, wait))
+        return self._reach(pose, 7, "pose", False, tol_m, tol_rad, speed, timeout, wait)
 
     def move_joints(
         self,
@@ -125,8 +125,11 @@ class Controller:
         wait: bool = True,
     ) -> Outcome:
         """Move the arm to joint positions (6 rad; or a list of up to 8), reached when the TCP is within tolerance."""
-        rows = _rows(q, 6, "q")
-        return Outcome.from_dict(self._c.joints(rows, tol_m, tol_rad, speed, timeout, wait))
+        return self._reach(q, 6, "q", True, tol_m, tol_rad, speed, timeout, wait)
+
+    def _reach(self, v, width, what, joints, tol_m, tol_rad, speed, timeout, wait) -> Outcome:
+        rows = _rows(v, width, what)
+        return Outcome.from_dict(self._c.reach(rows, joints, tol_m, tol_rad, speed, timeout, wait))
 
     def follow(
         self,

@@ -142,9 +142,9 @@ pub fn run(a: Args) -> anyhow::Result<u8> {
     for r in &rows {
         println!(
             "{:>5} {:<9} {:>4} {:>8} {:>13.0} µs {:>9} {:>13.2} ms {:>13.2} ms",
-            r["load"],
+            r["load"].as_u64().unwrap_or(0),
             r["scheduling"].as_str().unwrap_or(""),
-            r["run"],
+            r["run"].as_u64().unwrap_or(0),
             if r["success"].as_bool() == Some(true) {
                 "ok"
             } else {
