@@ -210,6 +210,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
     };
     let config_dir = crate::demo::config_dir(None)?;
     let mut runs = Vec::new();
+    // Scenes a variant's tolerances make unreachable (the planner refuses them at load, naming the goal).
+    let mut refused: Vec<(String, String, String)> = Vec::new();
     for path in &scenes {
         for (name, tol, precise) in &variants {
             for &seed in &args.seeds {
@@ -225,7 +227,16 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
                         g.rot_tolerance = *rt;
                     }
                 }
-                let r = run_one(cfg, name)?;
+                let scene_name = cfg.scene.name.clone();
+                let r = match run_one(cfg, name) {
+                    Ok(r) => r,
+                    Err(e) if format!("{e:#}").contains("no pose within its tolerances") => {
+                        eprintln!("{name:>11} {scene_name:<20} refused: {e:#}");
+                        refused.push((name.clone(), scene_name, format!("{e:#}")));
+                        break;
+                    }
+                    Err(e) => return Err(e),
+                };
                 eprintln!(
                     "{name:>11} {:<20} seed {seed:>2}: {} total {} s, errors {}",
                     r.scene,
@@ -305,6 +316,9 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             clear.iter_mut().fold(f64::INFINITY, |m, x| m.min(*x))
         );
     }
+    for (v, sc, why) in &refused {
+        println!("{v:<11} {sc:<20} refused at load: {why}");
+    }
     if args.json {
         println!(
             "{}",
@@ -313,6 +327,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
                 "tight": {"pos_m": tight.0, "rot_rad": tight.1},
                 "old": {"pos_m": OLD_TOL.0, "rot_rad": OLD_TOL.1},
                 "runs": runs,
+                "refused": refused.iter().map(|(v, s, w)| serde_json::json!({"variant": v, "scene": s, "why": w})).collect::<Vec<_>>(),
             })
         );
     }
