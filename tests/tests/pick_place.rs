@@ -5,88 +5,31 @@
 //!
 //! Needs every workspace binary built in the test's profile (`scripts/test` builds them first).
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Output, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::process::Output;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use shm_types::ipc::Domain;
 use shm_types::{NO_BODY, TruthBodyKind, WorldTruth};
 use sim_backend::world::Scene;
-use test_support::{bin_dir, repo, wait_for, wait_until};
+use test_support::{repo, wait_until};
+
+mod up_common;
+use up_common::{Feed, Up, json_of};
 
 const ADDR: &str = "127.78.1.3";
 
-fn urcem() -> PathBuf {
-    let p = bin_dir().join("urcem");
-    assert!(
-        p.is_file() && bin_dir().join("urcem-sim").is_file(),
-        "the workspace binaries are not built in {}: run `cargo build --workspace --bins` with this profile",
-        bin_dir().display()
-    );
-    p
+/// The pick-and-place steps on a running `urcem up --sim --scene pick_place`.
+trait PickPlace {
+    fn goto(&self, what: &str, p: [f64; 3]) -> f64;
+    fn grip(&self, action: &str) -> (Output, Value);
 }
 
-/// A running `urcem up --sim --scene pick_place`, stopped (SIGTERM) on drop.
-struct Up {
-    child: Child,
-    domain: String,
-    out: PathBuf,
-}
-
-impl Up {
-    fn start() -> Self {
-        let domain = format!("uppick{}", std::process::id());
-        let out = std::env::temp_dir().join(format!("urcem-e2e-up-pick-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&out);
-        let child = Command::new(urcem())
-            .args([
-                "up",
-                "--sim",
-                "--quiet",
-                "--no-record",
-                "--scene",
-                "pick_place",
-                "--bind",
-                ADDR,
-            ])
-            .args(["--domain", &domain, "--out"])
-            .arg(&out)
-            .current_dir(repo())
-            .env("RUST_LOG", "warn")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .spawn()
-            .expect("starting urcem up");
-        let up = Up { child, domain, out };
-        wait_until(
-            "urcem up to answer `urcem task status`",
-            Duration::from_secs(60),
-            || up.task(&["status"], true).status.success(),
-        );
-        up
-    }
-
-    /// `urcem task ARGS [--domain D]`.
-    fn task(&self, args: &[&str], domain: bool) -> Output {
-        let mut c = Command::new(urcem());
-        c.arg("task").args(args);
-        if domain {
-            c.args(["--domain", &self.domain]);
-        }
-        c.current_dir(repo())
-            .env("RUST_LOG", "warn")
-            .output()
-            .expect("running urcem task")
-    }
-
+impl PickPlace for Up {
     /// `urcem task goto --pose X,Y,Z,0,1,0,0 --wait`: reached, or the test fails.
     fn goto(&self, what: &str, p: [f64; 3]) -> f64 {
         let pose = format!("{},{},{},0,1,0,0", p[0], p[1], p[2]);
         let t0 = Instant::now();
-        let o = self.task(
+        let o = self.urcem_task(
             &[
                 "goto",
                 "--pose",
@@ -111,93 +54,12 @@ impl Up {
     /// `urcem task grip ACTION --wait --json --gripper ADDR:63352`.
     fn grip(&self, action: &str) -> (Output, Value) {
         let gripper = format!("{ADDR}:63352");
-        let o = self.task(
+        let o = self.urcem_task(
             &["grip", action, "--wait", "--json", "--gripper", &gripper],
             false,
         );
         let v = json_of(&o);
         (o, v)
-    }
-}
-
-impl Drop for Up {
-    fn drop(&mut self) {
-        // SAFETY: kill(2) on the pid of our own child.
-        unsafe {
-            libc::kill(self.child.id() as i32, libc::SIGTERM);
-        }
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while Instant::now() < deadline {
-            if self.child.try_wait().ok().flatten().is_some() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        eprintln!(
-            "urcem up did not stop on SIGTERM; logs in {}",
-            self.out.display()
-        );
-    }
-}
-
-fn json_of(o: &Output) -> Value {
-    let text = String::from_utf8_lossy(&o.stdout);
-    serde_json::from_str(text.trim()).unwrap_or_else(|e| {
-        panic!(
-            "urcem task printed no JSON ({e}): stdout {text} stderr {}",
-            String::from_utf8_lossy(&o.stderr)
-        )
-    })
-}
-
-/// The newest truth frame, taken off shared memory by a thread.
-struct Truth {
-    last: Arc<Mutex<Option<WorldTruth>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Truth {
-    fn start(domain: &str) -> Self {
-        let last = Arc::new(Mutex::new(None));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (l, s, d) = (last.clone(), stop.clone(), domain.to_string());
-        let thread = std::thread::spawn(move || {
-            let node = Domain::new(&d).unwrap().node("e2e-pick-truth").unwrap();
-            let mut sub = node
-                .subscriber_with_buffer::<WorldTruth>(shm_types::ipc::MAX_BUFFER)
-                .unwrap();
-            while !s.load(Ordering::Relaxed) {
-                while let Ok(Some(x)) = sub.next_frame() {
-                    *l.lock().unwrap() = Some(x);
-                }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        });
-        Self {
-            last,
-            stop,
-            thread: Some(thread),
-        }
-    }
-
-    /// A frame newer than now.
-    fn fresh(&self) -> WorldTruth {
-        *self.last.lock().unwrap() = None;
-        wait_for("a WorldTruth frame", Duration::from_secs(5), || {
-            *self.last.lock().unwrap()
-        })
-    }
-}
-
-impl Drop for Truth {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
     }
 }
 
@@ -212,8 +74,8 @@ fn part(t: &WorldTruth, name: &str) -> (usize, [f64; 3]) {
 
 #[test]
 fn urcem_up_pick_place_grips_part_0_in_tray_a_carries_it_over_the_post_and_leaves_it_in_tray_b() {
-    let up = Up::start();
-    let truth = Truth::start(&up.domain);
+    let up = Up::start("pick", "pick_place", ADDR);
+    let truth = Feed::<WorldTruth>::start(&up.domain);
     let t = truth.fresh();
     assert_eq!(t.gripper_present, 1, "urcem-sim emulates the gripper");
     let (idx, p0) = part(&t, "part_0");

@@ -4,154 +4,15 @@
 //!
 //! Needs every workspace binary built in the test's profile (`scripts/test` builds them first).
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Output, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
-use serde_json::Value;
-use shm_types::ipc::Domain;
 use shm_types::{JointState, ServoStatus, WorldTruth};
 use sim_backend::world::Scene;
-use test_support::{bin_dir, repo, wait_for, wait_until};
+use test_support::{repo, wait_for, wait_until};
 
-fn urcem() -> PathBuf {
-    let p = bin_dir().join("urcem");
-    assert!(
-        p.is_file() && bin_dir().join("urcem-sim").is_file(),
-        "the workspace binaries are not built in {}: run `cargo build --workspace --bins` with this profile",
-        bin_dir().display()
-    );
-    p
-}
-
-/// A running `urcem up --sim`, stopped (SIGTERM) on drop.
-struct Up {
-    child: Child,
-    domain: String,
-    out: PathBuf,
-}
-
-impl Up {
-    fn start(name: &str, addr: &str) -> Self {
-        let domain = format!("up{name}{}", std::process::id());
-        let out = std::env::temp_dir().join(format!("urcem-e2e-up-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&out);
-        let child = Command::new(urcem())
-            .args([
-                "up",
-                "--sim",
-                "--quiet",
-                "--no-record",
-                "--scene",
-                "cell",
-                "--bind",
-                addr,
-            ])
-            .args(["--domain", &domain, "--out"])
-            .arg(&out)
-            .current_dir(repo())
-            .env("RUST_LOG", "warn")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .spawn()
-            .expect("starting urcem up");
-        let up = Up { child, domain, out };
-        // Ready when the planner answers `urcem task status`.
-        wait_until(
-            "urcem up to answer `urcem task status`",
-            Duration::from_secs(60),
-            || {
-                let o = up.task(&["status"]);
-                o.status.success()
-            },
-        );
-        up
-    }
-
-    /// `urcem task ARGS --domain D`.
-    fn task(&self, args: &[&str]) -> Output {
-        Command::new(urcem())
-            .arg("task")
-            .args(args)
-            .args(["--domain", &self.domain])
-            .current_dir(repo())
-            .env("RUST_LOG", "warn")
-            .output()
-            .expect("running urcem task")
-    }
-}
-
-impl Drop for Up {
-    fn drop(&mut self) {
-        // SAFETY: kill(2) on the pid of our own child.
-        unsafe {
-            libc::kill(self.child.id() as i32, libc::SIGTERM);
-        }
-        let deadline = Instant::now() + Duration::from_secs(20);
-        while Instant::now() < deadline {
-            if self.child.try_wait().ok().flatten().is_some() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        eprintln!(
-            "urcem up did not stop on SIGTERM; logs in {}",
-            self.out.display()
-        );
-    }
-}
-
-/// The newest frames of a topic, taken off shared memory by a thread (the truth runs at 500 Hz).
-struct Feed<F: shm_types::Frame> {
-    frames: Arc<Mutex<Vec<F>>>,
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-impl<F: shm_types::Frame> Feed<F> {
-    fn start(domain: &str) -> Self {
-        let frames = Arc::new(Mutex::new(Vec::new()));
-        let stop = Arc::new(AtomicBool::new(false));
-        let (f, s, d) = (frames.clone(), stop.clone(), domain.to_string());
-        let thread = std::thread::spawn(move || {
-            let node = Domain::new(&d)
-                .unwrap()
-                .node(&format!("e2e-feed-{}", F::NAME))
-                .unwrap();
-            let mut sub = node
-                .subscriber_with_buffer::<F>(shm_types::ipc::MAX_BUFFER)
-                .unwrap();
-            while !s.load(Ordering::Relaxed) {
-                while let Ok(Some(x)) = sub.next_frame() {
-                    f.lock().unwrap().push(x);
-                }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        });
-        Self {
-            frames,
-            stop,
-            thread: Some(thread),
-        }
-    }
-
-    fn take(&self) -> Vec<F> {
-        std::mem::take(&mut *self.frames.lock().unwrap())
-    }
-}
-
-impl<F: shm_types::Frame> Drop for Feed<F> {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
+mod up_common;
+use up_common::{Feed, Up, json_of, urcem};
 
 fn cell() -> Scene {
     Scene::load(&repo().join("config/scenes/cell.toml")).unwrap()
@@ -173,16 +34,6 @@ fn pose_arg(scene: &Scene, q: &[f64; 6]) -> (String, glam::DVec3, glam::DQuat) {
     )
 }
 
-fn json_of(o: &Output) -> Value {
-    let text = String::from_utf8_lossy(&o.stdout);
-    serde_json::from_str(text.trim()).unwrap_or_else(|e| {
-        panic!(
-            "urcem task printed no JSON ({e}): stdout {text} stderr {}",
-            String::from_utf8_lossy(&o.stderr)
-        )
-    })
-}
-
 fn pose_errors(p: glam::DVec3, q: glam::DQuat, gp: glam::DVec3, gq: glam::DQuat) -> (f64, f64) {
     planner::node::task::pose_errors(p, q, gp, gq)
 }
@@ -198,7 +49,7 @@ const POSES_Q: [[f64; 6]; 3] = [
 fn urcem_task_goto_reaches_three_poses_to_a_millimetre_on_the_truth_and_rejections_do_not_move_the_arm()
  {
     let scene = cell();
-    let up = Up::start("goto", "127.78.1.1");
+    let up = Up::start("goto", "cell", "127.78.1.1");
     let truth = Feed::<WorldTruth>::start(&up.domain);
     let newest = |what: &str| -> WorldTruth {
         wait_for(what, Duration::from_secs(5), || {
@@ -305,7 +156,7 @@ fn urcem_task_goto_reaches_three_poses_to_a_millimetre_on_the_truth_and_rejectio
 #[test]
 fn a_task_preempted_mid_motion_keeps_the_command_continuous() {
     let scene = cell();
-    let up = Up::start("preempt", "127.78.1.2");
+    let up = Up::start("preempt", "cell", "127.78.1.2");
     let js = Feed::<JointState>::start(&up.domain);
     let servo = Feed::<ServoStatus>::start(&up.domain);
     let truth = Feed::<WorldTruth>::start(&up.domain);
@@ -414,7 +265,7 @@ fn child_pid(parent: u32, name: &str) -> Option<i32> {
 #[test]
 fn urcem_up_restarts_a_killed_planner_and_servo_and_the_task_goes_on_to_its_pose() {
     let scene = cell();
-    let up = Up::start("supervise", "127.78.1.4");
+    let up = Up::start("supervise", "cell", "127.78.1.4");
     let truth = Feed::<WorldTruth>::start(&up.domain);
     let up_pid = up.child.id();
     let status = || json_of(&up.task(&["status", "--json"]))["current"].clone();
