@@ -184,6 +184,19 @@ impl CostModel {
         self.pad = pad.map(|x| x as f32);
     }
 
+    /// Whether trajectory `lane` of `out` costs nothing in the collision term ([`Term::Collision`], also when
+    /// the task does not weigh it): outside the safety distance of every pair the term counts, at every grid point,
+    /// and never closing in faster than the barrier rate γ allows.
+    pub fn collision_free(&self, out: &RolloutBlock, lane: usize) -> bool {
+        let (n, keep) = (out.steps(), 1.0 - self.gamma);
+        self.pairs.iter().all(|&p| {
+            (0..n).all(|k| {
+                let d = out.dist(k, p as usize)[lane];
+                d >= 0.0 && (k + 1 == n || d * keep - out.dist(k + 1, p as usize)[lane] <= 0.0)
+            })
+        })
+    }
+
     /// The active terms and their weights.
     pub fn terms(&self) -> &[(Term, f64)] {
         &self.terms

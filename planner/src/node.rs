@@ -50,7 +50,7 @@ use crate::{Overrides, PlanState, Planner, PlannerError};
 pub use mocap::LossRule;
 use mocap::MocapLinks;
 use progress::TaskId;
-use task::{Progress, Sequencer, Target};
+use task::{Progress, Sequencer, Target, pose_errors};
 use tasks::{Lifecycle, Plan as TaskPlan};
 
 /// Mocap frames held between ticks (the stream runs at up to a few hundred Hz; a tick comes every 8 ms): when no
@@ -113,6 +113,10 @@ pub enum SegmentKind {
     /// A plan of the CEM out of the set of where a lost tracked body can be (the braking trajectory would not
     /// bring the arm to rest before that set reaches it).
     MocapEvade,
+    /// Settled at the task's last goal: the braking trajectory, held while it ends within the goal's tolerances and
+    /// costs nothing in the collision term (the CEM still plans every tick, and its plan is published the tick the
+    /// hold would close in on an obstacle faster than the barrier allows).
+    Settled,
 }
 
 /// What one tick produced.
@@ -184,6 +188,8 @@ pub struct PlannerNode {
     stop_probe: Box<(QBlock, RolloutBlock)>,
     /// The braking trajectory being followed while holding.
     brake: Option<LastPlan>,
+    /// The braking trajectory being followed while settled at the task's last goal.
+    settle: Option<LastPlan>,
     /// The task command the goal sequence comes from (none: the scene's own).
     task: Option<TaskId>,
     /// The command of the current task (for the progress file).
@@ -268,6 +274,7 @@ impl PlannerNode {
             lost: false,
             stop_probe,
             brake: None,
+            settle: None,
             task: None,
             task_command: None,
             resume: None,
@@ -495,7 +502,7 @@ impl PlannerNode {
             } else {
                 SegmentKind::Plan
             };
-            match self.planner.tick(&state) {
+            let planned = match self.planner.tick(&state) {
                 Ok(plan) => (
                     LastPlan {
                         coefficients: plan.coefficients,
@@ -509,9 +516,23 @@ impl PlannerNode {
                 ),
                 Err(e) => {
                     self.planner.reset();
+                    self.settle = None;
                     self.last = None;
                     return Err(e.into());
                 }
+            };
+            let settled = if lost {
+                None
+            } else {
+                self.settled(&state, t_eff, follows_last)?
+            };
+            self.settle = settled;
+            match settled {
+                Some(b) => {
+                    let from_s = t_eff.saturating_sub(b.t0_ns) as f64 * 1e-9;
+                    (b, from_s, planned.2, SegmentKind::Settled)
+                }
+                None => planned,
             }
         };
         let seg = &mut out.segment;
@@ -610,22 +631,70 @@ impl PlannerNode {
         })
     }
 
-    /// Whether the braking trajectory `b` (from the state at `t_eff`) keeps clear of every lost body's set (the
-    /// world model as [`MocapLinks::predict`] left it: the padded distance ≥ 0) at each planner grid point until the
-    /// first one at or after rest: stopping there is safe against where the lost bodies can be.
-    fn stop_is_clear(&mut self, b: &LastPlan, t_eff: u64) -> bool {
+    /// The hold to publish instead of the CEM's plan, if the arm has settled at the task's last goal: every goal of
+    /// a pose task reached (not a follow task, whose goal moves), and the braking trajectory (the one being followed,
+    /// or a new one from `state`) ending within the goal's tolerances and costing nothing in the collision term over
+    /// the horizon, the obstacles as the world model predicts them.
+    ///
+    /// Without it the arm never stops at a goal: the cost has no term for motion, so at the goal every sample
+    /// that brings the TCP a little closer wins, and the published plan wanders within about the tolerance
+    /// (1–2 mm at 1 mm, further when ticks run late), where a gripper needs the arm still.
+    fn settled(
+        &mut self,
+        state: &PlanState,
+        t_eff: u64,
+        follows_last: bool,
+    ) -> Result<Option<LastPlan>, NoSegment> {
+        if self.follow.is_some() || !self.seq.done() {
+            return Ok(None);
+        }
+        let Some((Target::Pose(gp, gq), (tol_p, tol_r))) =
+            self.seq.target().zip(self.seq.tolerances())
+        else {
+            return Ok(None);
+        };
+        let b = match self.settle {
+            Some(b) if follows_last => b,
+            _ => self.braking(state)?,
+        };
+        let q_rest: [f64; DOF] = std::array::from_fn(|j| b.coefficients[j][NC - 1]);
+        let k = self.planner.world().robot().fk(&q_rest);
+        let (pe, re) = pose_errors(k.tcp_position, k.tcp_orientation, gp, gq);
+        if !(pe < tol_p && re < tol_r) {
+            return Ok(None);
+        }
+        self.roll_out_hold(&b, t_eff);
+        let safe = self
+            .planner
+            .cost_model()
+            .collision_free(&self.stop_probe.1, 0);
+        Ok(safe.then_some(b))
+    }
+
+    /// Rolls the trajectory `b` (from `t_eff`, one planner grid) out in the world model, into lane 0 of the stop
+    /// probe (every lane holds it).
+    fn roll_out_hold(&mut self, b: &LastPlan, t_eff: u64) {
         let dt = self.planner.dt();
         let (qb, out) = &mut *self.stop_probe;
-        let steps = qb.steps();
-        let rest_s = b.horizon - t_eff.saturating_sub(b.t0_ns) as f64 * 1e-9;
-        for k in 0..steps {
+        for k in 0..qb.steps() {
             let (q, _, _) = b.sample(t_eff + ((k + 1) as f64 * dt * 1e9).round() as u64);
             for (j, qj) in q.iter().enumerate() {
                 *qb.q_mut(k, j) = [*qj as f32; LANES];
             }
         }
+        self.planner.world().rollout(qb, out);
+    }
+
+    /// Whether the braking trajectory `b` (from the state at `t_eff`) keeps clear of every lost body's set (the
+    /// world model as [`MocapLinks::predict`] left it: the padded distance ≥ 0) at each planner grid point until the
+    /// first one at or after rest: stopping there is safe against where the lost bodies can be.
+    fn stop_is_clear(&mut self, b: &LastPlan, t_eff: u64) -> bool {
+        let dt = self.planner.dt();
+        self.roll_out_hold(b, t_eff);
+        let out = &self.stop_probe.1;
+        let steps = out.steps();
+        let rest_s = b.horizon - t_eff.saturating_sub(b.t0_ns) as f64 * 1e-9;
         let world = self.planner.world();
-        world.rollout(qb, out);
         let rows = (0..steps)
             .take_while(|k| *k as f64 * dt < rest_s)
             .count()

@@ -817,7 +817,9 @@ fn a_lost_body_near_the_arm_is_evaded_as_a_growing_set_then_the_arm_stops_and_ho
                         "every braking segment ends at rest"
                     );
                 }
-                SegmentKind::Plan => panic!("tick {k}: a plan that ignores the lost body"),
+                SegmentKind::Plan | SegmentKind::Settled => {
+                    panic!("tick {k}: a plan that ignores the lost body")
+                }
             }
             // Continuous: each segment starts with what the previous one commands at its time of effect.
             let (_, qd, _) = prev.sample(out.segment.t0_ns);
@@ -886,4 +888,66 @@ fn a_lost_body_that_cannot_reach_the_arm_before_it_is_at_rest_is_a_stop_at_once(
         stopped && js.qd_cmd.iter().all(|v| *v == 0.0),
         "at rest and held"
     );
+}
+
+// Settling at the last goal
+
+#[test]
+fn at_its_last_goal_the_arm_settles_still_and_plans_again_when_an_obstacle_closes_in() {
+    let s = scene("moving_obstacle");
+    let cfg = NodeConfig {
+        advance_goals: true,
+        ..NodeConfig::default()
+    };
+    let mut n = PlannerNode::new(&s, &cfg).unwrap();
+    let q0 = start_q(&s);
+    let task = reach(1, &[pose_of(&s, &q0, [0.0, 0.0, 0.0])]);
+    let tcp = tcp_of(&n, &q0);
+    let (mut t, mut fseq, mut js) = (T0, 0, ready(0, T0, q0));
+    let mut body = DVec3::from_array(INTRUDER_START);
+    let mut settled_ticks = 0;
+    let mut replanned_at = None;
+    for k in 0..400u64 {
+        // Still for 1 s, then the intruder heads for the TCP at 0.5 m/s.
+        if k >= 125 {
+            body += (tcp - body).normalize() * 0.5 * 0.008;
+        }
+        fseq += 1;
+        let f = frame(fseq, t - MS, "obstacle", body.to_array(), true);
+        let out = n.tick(&js, &[f], (k == 0).then_some(&task)).unwrap();
+        if k < 125 {
+            if k > 0 {
+                assert_eq!(
+                    out.kind,
+                    SegmentKind::Settled,
+                    "tick {k}: at the goal, the world still"
+                );
+                settled_ticks += 1;
+                let seg = &out.segment;
+                for i in 0..seg.n as usize {
+                    assert_eq!(seg.qd[i], [0.0; DOF], "tick {k}: at rest");
+                }
+                let (q, _, _) = n.last.unwrap().sample(t + 50 * MS);
+                for j in 0..DOF {
+                    assert!(
+                        (q[j] - q0[j]).abs() < 1e-12,
+                        "tick {k} joint {j}: held where it is"
+                    );
+                }
+            }
+        } else if out.kind == SegmentKind::Plan {
+            replanned_at = Some((k, (body - tcp).length()));
+            break;
+        } else {
+            assert_eq!(out.kind, SegmentKind::Settled, "tick {k}");
+        }
+        t += 8 * MS;
+        js = following(&n, k + 1, t);
+    }
+    assert_eq!(settled_ticks, 124);
+    let (k, d) = replanned_at.expect("the arm plans again as the intruder closes in");
+    // Radius 0.05 m, padding 0.02 m: the barrier hands over to the CEM well before the body reaches the TCP's
+    // safety distance (the TCP is not the only link, so only a bound: it must not wait until contact).
+    assert!(d > 0.1, "tick {k}: planning again only {d} m from the TCP");
+    eprintln!("the CEM took over at tick {k}, the intruder {d:.3} m from the TCP");
 }

@@ -854,6 +854,11 @@ impl Planner {
         Ok(&self.plan)
     }
 
+    /// The cost terms the optimizer scores samples with (the goal, the pairs of the collision term).
+    pub fn cost_model(&self) -> &CostModel {
+        &self.opt.evaluator().model
+    }
+
     /// The last plan.
     pub fn plan(&self) -> &Plan {
         &self.plan

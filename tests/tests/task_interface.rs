@@ -355,3 +355,84 @@ fn urcem_up_restarts_a_killed_planner_and_servo_and_the_task_goes_on_to_its_pose
         err.1
     );
 }
+
+#[test]
+fn urcem_up_restarts_a_killed_mocap_ingest_next_to_a_moving_obstacle_and_the_arm_keeps_clear_by_the_truth()
+ {
+    let scene = Scene::load(&repo().join("config/scenes/moving_obstacle.toml")).unwrap();
+    let goal = scene.task.goals[0];
+    let up = Up::start("mocapkill", "moving_obstacle", "127.78.1.5");
+    let truth = Feed::<WorldTruth>::start(&up.domain);
+    let planner = Feed::<shm_types::PlannerStatus>::start(&up.domain);
+    let up_pid = up.child.id();
+    let intruder = |t: &WorldTruth| {
+        t.bodies[..t.n_bodies as usize]
+            .iter()
+            .find(|b| b.name_str() == "intruder")
+            .map(|b| glam::DVec3::from_array(b.pos))
+            .expect("the intruder in the truth")
+    };
+    let mut frames = Vec::new();
+    // The scene moves the intruder from x = 0.4 to the goal (x = 0) between 5 s and 7 s: kill urcem-mocap with
+    // the sphere on its way, the arm in its path.
+    wait_until(
+        "the intruder on its way to the goal",
+        Duration::from_secs(30),
+        || {
+            let new = truth.take();
+            let moving = new.iter().any(|t| intruder(t).x < 0.3);
+            frames.extend(new);
+            moving
+        },
+    );
+    let mocap = child_pid(up_pid, "urcem-mocap").expect("urcem-mocap is a child of urcem up");
+    // SAFETY: kill(2) on a pid we just read as our child's child.
+    unsafe { libc::kill(mocap, libc::SIGKILL) };
+    wait_until(
+        "the planner to see the loss",
+        Duration::from_secs(5),
+        || planner.take().iter().any(|s| s.mocap_lost > 0),
+    );
+    wait_until("a new urcem-mocap", Duration::from_secs(20), || {
+        child_pid(up_pid, "urcem-mocap").is_some_and(|p| p != mocap)
+    });
+    wait_until(
+        "the planner to have the body again",
+        Duration::from_secs(20),
+        || planner.take().last().is_some_and(|s| s.mocap_lost == 0),
+    );
+    // The intruder withdraws from 10 s to 12 s: the arm goes back to its goal (the scene's 1 cm, 0.3 rad).
+    let mut err = (f64::NAN, f64::NAN);
+    wait_until(
+        "the true TCP back at the goal after the intruder withdrew",
+        Duration::from_secs(60),
+        || {
+            let new = truth.take();
+            let Some(t) = new.last().copied() else {
+                return false;
+            };
+            frames.extend(new);
+            let (p, r) = true_pose(&scene, &t);
+            err = pose_errors(p, r, goal.position, goal.orientation);
+            intruder(&t).x > 0.39 && err.0 <= goal.pos_tolerance && err.1 <= goal.rot_tolerance
+        },
+    );
+    assert!(frames.len() > 1000, "{} truth frames", frames.len());
+    let contact = frames.iter().find(|t| t.contact != 0);
+    assert!(
+        contact.is_none(),
+        "a contact in the truth at step {:?}",
+        contact.map(|t| t.step)
+    );
+    let closest = frames
+        .iter()
+        .map(|t| t.min_clearance_m)
+        .fold(f64::INFINITY, f64::min);
+    eprintln!(
+        "mocap killed and restarted: closest true clearance {:.1} mm; back at the goal {:.1} mm {:.3} rad",
+        closest * 1e3,
+        err.0 * 1e3,
+        err.1
+    );
+    assert!(closest > 0.0, "the arm touched something: {closest} m");
+}

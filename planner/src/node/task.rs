@@ -102,6 +102,17 @@ impl Sequencer {
         }
     }
 
+    /// The tolerances (position m, orientation rad) of the current pose goal, or of the last when every goal was
+    /// reached; none for a push task or without goals.
+    pub fn tolerances(&self) -> Option<(f64, f64)> {
+        if self.kind == TaskKind::Push {
+            return None;
+        }
+        self.goals
+            .get(self.index.min(self.goals.len().saturating_sub(1)))
+            .map(|g| (g.pos_tolerance, g.rot_tolerance))
+    }
+
     /// Index of the current goal or pad.
     pub fn index(&self) -> usize {
         self.index
