@@ -91,8 +91,8 @@ impl Tolerances {
 pub struct Motion {
     #[command(flatten)]
     pub tolerances: Tolerances,
-    /// Fraction of the joint speed limits, (0, 1]. Only 1 is implemented: a lower value is refused (the planner
-    /// plans at the scene's joint speed limits).
+    /// Fraction of the joint speed limits, (0, 1]: the planner caps every joint at this fraction of its limit (a
+    /// task that begins with a joint faster than that slows it to the cap, never speeding it up).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
     /// The task fails when not reached within this many seconds (0: never). `--wait` waits this long plus 5 s.

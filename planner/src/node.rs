@@ -190,6 +190,8 @@ pub struct PlannerNode {
     brake: Option<LastPlan>,
     /// The braking trajectory being followed while settled at the task's last goal.
     settle: Option<LastPlan>,
+    /// The current task's fraction of the joint speed limits (1: the scene's own task).
+    speed: f64,
     /// The task command the goal sequence comes from (none: the scene's own).
     task: Option<TaskId>,
     /// The command of the current task (for the progress file).
@@ -275,6 +277,7 @@ impl PlannerNode {
             stop_probe,
             brake: None,
             settle: None,
+            speed: 1.0,
             task: None,
             task_command: None,
             resume: None,
@@ -394,6 +397,7 @@ impl PlannerNode {
                 self.apply_task(&t, js, &state);
             }
         }
+        self.cap_speed(&state);
         let servo = ServoState::from_u32(js.servo_state);
         if !matches!(servo, Some(ServoState::Following) | Some(ServoState::Ready)) {
             // Paused, stopping or faulted: a warm start from the old plan would describe a motion that never
@@ -631,6 +635,20 @@ impl PlannerNode {
         })
     }
 
+    /// Caps each joint's speed for this tick's plans (and brakes) at the larger of the task's fraction of its
+    /// limit and its speed in `state`: a slower task never makes the arm's current speed infeasible (a window
+    /// starts at the state's velocity), and a joint above its task cap cannot speed up (every plan keeps it at or
+    /// below where it is), so it comes down to the cap as plans slow it and stays there. From rest, or once the arm
+    /// is within it, the cap is exactly the task's fraction.
+    fn cap_speed(&mut self, state: &PlanState) {
+        let full = *self.planner.full_speed();
+        let cap: [f64; DOF] = std::array::from_fn(|j| {
+            // A hair above the state's speed: the window tightens its bounds by a rounding margin.
+            (self.speed * full[j]).max(state.qd[j].abs() * (1.0 + 1e-6))
+        });
+        self.planner.set_speed_cap(&cap);
+    }
+
     /// The hold to publish instead of the CEM's plan, if the arm has settled at the task's last goal: every goal of
     /// a pose task reached (not a follow task, whose goal moves), and the braking trajectory (the one being followed,
     /// or a new one from `state`) ending within the goal's tolerances and costing nothing in the collision term over
@@ -739,6 +757,7 @@ impl PlannerNode {
             shm_types::TASK_DEFAULT_ROT_TOLERANCE,
         ));
         self.follow = None;
+        self.speed = tasks::speed(t).unwrap_or(1.0);
         let n_goals = match plan {
             TaskPlan::Goals(goals) => {
                 let n = goals.len();

@@ -951,3 +951,118 @@ fn at_its_last_goal_the_arm_settles_still_and_plans_again_when_an_obstacle_close
     assert!(d > 0.1, "tick {k}: planning again only {d} m from the TCP");
     eprintln!("the CEM took over at tick {k}, the intruder {d:.3} m from the TCP");
 }
+
+// Speed scaling
+
+/// The largest |qd| of each joint over a segment's points.
+fn segment_speed(seg: &VelocitySegment) -> [f64; DOF] {
+    let mut m = [0.0f64; DOF];
+    for qd in &seg.qd[..seg.n as usize] {
+        for j in 0..DOF {
+            m[j] = m[j].max(qd[j].abs());
+        }
+    }
+    m
+}
+
+#[test]
+fn a_slower_task_keeps_every_joint_under_its_fraction_and_a_preempting_one_slows_the_arm_without_speeding_it_up()
+ {
+    let s = scene("collision_avoidance");
+    let q0 = start_q(&s);
+    let mut n = node(&s);
+    let full = *n.planner().full_speed();
+    let slow = |id, d| {
+        let mut t = reach(id, &[pose_of(&s, &q0, d)]);
+        t.speed = 0.25;
+        t
+    };
+    // From rest: 20 cm at a quarter of the joint speed limits, every segment within the cap, the goal reached.
+    let t = slow(41, [0.2, 0.0, 0.0]);
+    let mut js = ready(0, T0, q0);
+    let mut fastest = [0.0f64; DOF];
+    let mut k = 0u64;
+    while n.sequencer().index() == 0 && k < 2000 {
+        let out = n.tick(&js, &[], (k == 0).then_some(&t)).unwrap();
+        let v = segment_speed(&out.segment);
+        for j in 0..DOF {
+            assert!(
+                v[j] <= 0.25 * full[j] * (1.0 + 1e-6),
+                "tick {k} joint {j}: {} rad/s",
+                v[j]
+            );
+            fastest[j] = fastest[j].max(v[j] / full[j]);
+        }
+        k += 1;
+        js = following(&n, k, T0 + k * 8 * MS);
+    }
+    assert_eq!(
+        outcome(&n, 41).state(),
+        TaskState::Reached,
+        "at a quarter speed, in {k} ticks"
+    );
+    let top = fastest.iter().fold(0.0f64, |a, b| a.max(*b));
+    assert!(
+        top > 0.2,
+        "the cap was used, not a slow crawl: {top} of the limit"
+    );
+
+    // Full speed back, then the quarter-speed task preempts it mid-motion: no joint ever faster than at the
+    // preemption, and the arm under the cap within a few seconds, then staying there.
+    let back = reach(42, &[pose_of(&s, &q0, [0.0, 0.0, 0.0])]);
+    let mut at_preemption: Option<[f64; DOF]> = None;
+    let mut preempting = false;
+    let mut under_cap_at = None;
+    let t2 = {
+        let mut t = slow(43, [0.2, 0.0, 0.05]);
+        t.header.stamp_ns = T0;
+        t
+    };
+    for i in 0..1500u64 {
+        let cmd = match (i, at_preemption) {
+            (0, _) => Some(&back),
+            (_, None) if js.qd_cmd.iter().zip(&full).any(|(v, f)| v.abs() > 0.5 * f) => {
+                preempting = true;
+                Some(&t2)
+            }
+            _ => None,
+        };
+        let out = n.tick(&js, &[], cmd).unwrap();
+        let v = segment_speed(&out.segment);
+        if std::mem::take(&mut preempting) {
+            // The speed at the time the first slow segment takes effect (where it starts).
+            at_preemption = Some(out.segment.qd[0].map(f64::abs));
+        }
+        if let Some(v0) = at_preemption {
+            for j in 0..DOF {
+                let bound = v0[j].max(0.25 * full[j]) * (1.0 + 1e-6) + 1e-9;
+                assert!(v[j] <= bound, "tick {i} joint {j}: {} over {bound}", v[j]);
+            }
+            let under = (0..DOF).all(|j| v[j] <= 0.25 * full[j] * (1.0 + 1e-6));
+            match under_cap_at {
+                None if under => under_cap_at = Some(i),
+                Some(_) => assert!(under, "tick {i}: above the cap again: {v:?}"),
+                None => {}
+            }
+        }
+        k += 1;
+        js = following(&n, k, T0 + k * 8 * MS);
+        if n.task_status()
+            .find(43)
+            .is_some_and(|o| o.state() == TaskState::Reached)
+        {
+            break;
+        }
+    }
+    assert!(
+        at_preemption.is_some(),
+        "the full-speed task got above half speed"
+    );
+    assert!(under_cap_at.is_some(), "the arm came down to the cap");
+    assert_eq!(outcome(&n, 43).state(), TaskState::Reached);
+    eprintln!(
+        "preempted at {:?} rad/s, under the cap {} ticks later",
+        at_preemption.unwrap(),
+        under_cap_at.unwrap()
+    );
+}

@@ -290,6 +290,8 @@ pub struct Planner {
     opt: Optimizer<WorldEvaluator>,
     cfg: OptimizerConfig,
     limits: Limits,
+    /// The scene's joint speed limits (`limits.v_max` is these, or a task's lower cap: [`Planner::set_speed_cap`]).
+    v_full: [f64; DOF],
     dt: f64,
     steps: usize,
     tick: u64,
@@ -454,6 +456,7 @@ impl Planner {
         Ok(Self {
             opt,
             cfg,
+            v_full: limits.v_max,
             limits,
             dt,
             steps,
@@ -961,7 +964,22 @@ impl Planner {
         self.dt
     }
 
-    /// The joint limits the plans respect.
+    /// Caps the joint speeds the next plans may reach at `cap` (rad/s, each clamped to (0, the scene's limit]; the
+    /// scene's limits restore full speed). A start state faster than its cap has no plan
+    /// ([`StartError::VelocityOverLimit`]): lower a cap only to a speed the arm is not above.
+    pub fn set_speed_cap(&mut self, cap: &[f64; DOF]) {
+        for j in 0..DOF {
+            let c = if cap[j].is_finite() { cap[j] } else { 0.0 };
+            self.limits.v_max[j] = c.clamp(self.v_full[j] * 1e-6, self.v_full[j]);
+        }
+    }
+
+    /// The scene's joint speed limits (rad/s), whatever cap is set.
+    pub fn full_speed(&self) -> &[f64; DOF] {
+        &self.v_full
+    }
+
+    /// The joint limits the plans respect (the joint speeds as capped by [`Planner::set_speed_cap`]).
     pub fn limits(&self) -> &Limits {
         &self.limits
     }

@@ -60,6 +60,25 @@ def test_move_to_reaches_three_poses_to_a_millimetre_on_the_truth(stack):
     assert len(js["q"]) == 6 and js["servo_state"] is not None
 
 
+def test_move_joints_at_half_speed_keeps_every_true_joint_under_half_its_limit(stack):
+    arm, out = stack
+    v_max = 0.8  # cell.toml's [planner] v_max (under the UR5e's URDF limits)
+    o = arm.move_joints(POSES_Q[1], speed=0.5, wait=False)
+    assert o.state == "active", f"{o}; logs in {out}"
+    top = [0.0]
+
+    def ended():
+        top[0] = max(top[0], max(abs(v) for v in arm.truth()["qd"]))
+        cur = arm.status()["current"]
+        return cur.id == o.id and cur.state != "active"
+
+    wait_until("the half-speed move to end", 40, ended)
+    assert arm.status()["current"].reached, arm.status()
+    print(f"speed 0.5: the fastest true joint at {top[0] / v_max:.3f} of its limit")
+    assert top[0] <= 0.5 * v_max * 1.01
+    assert top[0] > 0.3 * v_max, "the cap was used"
+
+
 def test_a_rejected_pose_is_an_outcome_with_its_reason_and_the_arm_does_not_move(stack):
     arm, _ = stack
     scene = urcem.Scene.load("cell")

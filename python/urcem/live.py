@@ -110,8 +110,8 @@ class Controller:
         """Move the TCP to a pose ``[x, y, z, qw, qx, qy, qz]`` in the base frame (or through a list of up to 8).
 
         With ``wait`` returns when the task ends (reached, failed, preempted, ...), else once it was accepted.
-        ``timeout`` s (0: none) fails the task unreached; ``speed`` is a fraction of the joint speed limits (only 1
-        is implemented: a lower one is rejected).
+        ``timeout`` s (0: none) fails the task unreached; ``speed`` in (0, 1] caps every joint at that fraction of its
+        speed limit.
         """
         return self._reach(pose, 7, "pose", False, tol_m, tol_rad, speed, timeout, wait)
 

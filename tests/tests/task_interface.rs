@@ -436,3 +436,43 @@ fn urcem_up_restarts_a_killed_mocap_ingest_next_to_a_moving_obstacle_and_the_arm
     );
     assert!(closest > 0.0, "the arm touched something: {closest} m");
 }
+
+#[test]
+fn urcem_task_goto_with_speed_keeps_every_true_joint_under_that_fraction_of_its_limit() {
+    let scene = cell();
+    let full = *planner::Planner::new(&scene, &Default::default())
+        .unwrap()
+        .full_speed();
+    let up = Up::start("speed", "cell", "127.78.1.6");
+    let truth = Feed::<WorldTruth>::start(&up.domain);
+    // POSES_Q[1] is the furthest from the start: at full speed its largest joint move runs near v_max.
+    let (far, gp, gq) = pose_arg(&scene, &POSES_Q[1]);
+    truth.take();
+    let o = up.task(&["goto", "--pose", &far, "--speed", "0.3", "--wait", "--json"]);
+    let v = json_of(&o);
+    assert!(o.status.success(), "{v}; logs in {}", up.out.display());
+    assert_eq!(v["state"], "reached", "{v}");
+    let frames = truth.take();
+    assert!(frames.len() > 100, "{} truth frames", frames.len());
+    let mut top = [0.0f64; 6];
+    for t in &frames {
+        for j in 0..6 {
+            top[j] = top[j].max(t.qd[j].abs() / full[j]);
+        }
+    }
+    let fastest = top.iter().fold(0.0f64, |a, b| a.max(*b));
+    eprintln!("--speed 0.3: the true joints at most {top:.3?} of their limits");
+    // The truth follows the command with the arm model's lag, never above it by more than its noise.
+    assert!(
+        fastest <= 0.3 * 1.01,
+        "a true joint at {fastest:.3} of its limit under --speed 0.3"
+    );
+    assert!(fastest > 0.2, "the cap was used: {fastest:.3} of the limit");
+    let t = *frames.last().unwrap();
+    let (p, r) = true_pose(&scene, &t);
+    let (pe, re) = pose_errors(p, r, gp, gq);
+    assert!(
+        pe < 0.002 && re < 0.03,
+        "the true TCP at the pose: {pe} m, {re} rad"
+    );
+}

@@ -91,7 +91,8 @@ pub fn tolerances(t: &TaskCommand) -> Result<(f64, f64), Rejection> {
     Ok((pos, rot))
 }
 
-/// The speed fraction a command asks for (0: 1).
+/// The speed fraction a command asks for (0: 1): the planner caps every joint's speed at this fraction of its
+/// limit (`PlannerNode::cap_speed`).
 pub fn speed(t: &TaskCommand) -> Result<f64, Rejection> {
     let s = if t.speed == 0.0 { 1.0 } else { t.speed };
     if !(s.is_finite() && s > 0.0 && s <= 1.0) {
@@ -101,18 +102,6 @@ pub fn speed(t: &TaskCommand) -> Result<f64, Rejection> {
             format!(
                 "speed {} is outside (0, 1] (a fraction of the joint speed limits)",
                 t.speed
-            ),
-        ));
-    }
-    // Not applied yet: the planner's limits-for-all-t window takes the scene's joint speed limits, and a lower cap
-    // than the arm's current speed has no feasible window; a slower task is refused rather than run at full speed.
-    if s < 1.0 {
-        return Err(Rejection::new(
-            TaskReason::SpeedOutOfRange,
-            0,
-            format!(
-                "speed {s}: speed scaling below 1 is not implemented yet (the planner plans at the scene's joint \
-                 speed limits, `[planner] v_max`); send speed 1"
             ),
         ));
     }
