@@ -6,8 +6,9 @@
 //! Not yet covered (measured, see `urcem bench precision`): collision_avoidance, whose goal 1 has no pose within
 //! 1 mm / 0.02 rad (nor 0.15 rad) that keeps the safety distance from sphere_large in the arm's branch (inverse
 //! kinematics from seeds within ±0.5 rad of the nearest solution: best 5.3 mm inside it at 0.15 rad, 4.1 mm
-//! clear at 0.2 rad; the poses that keep it at 0.02 rad have the base turned 2.8 rad and the shoulder flipped), and
-//! offline_wall, whose open-loop plan ends within 1 mm for 7 of seeds 1–10 (3, 4, 5 end 1.9–16 mm away).
+//! clear at 0.2 rad; the poses that keep it at 0.02 rad have the base turned 2.8 rad and the shoulder flipped).
+//! offline_wall's first open-loop plan ends within 1 mm for 7 of seeds 1–10 (3, 4, 5 end 1.9–16 mm away); its
+//! episode finishes from where the arm came to rest ([`planner::offline`]), and seed 3 is one of those here.
 
 use std::path::{Path, PathBuf};
 
@@ -57,7 +58,7 @@ fn every_shipped_scene_reaches_its_goals_to_1_mm_and_0_02_rad_on_the_truth() {
         let name = p.file_stem().unwrap().to_str().unwrap();
         // A work cell without goals (urcem up's `cell`) has nothing to reach.
         let idle = Scene::load(p).is_ok_and(|s| s.task.goals.is_empty());
-        !matches!(name, "collision_avoidance" | "offline_wall") && !idle
+        name != "collision_avoidance" && !idle
     });
     for path in &scenes {
         for seed in 1..=3 {
@@ -70,9 +71,10 @@ fn every_shipped_scene_reaches_its_goals_to_1_mm_and_0_02_rad_on_the_truth() {
                     let r = run_offline(cfg).unwrap();
                     let (pe, re) = truth_error(&scene, &r.true_q, 0);
                     eprintln!(
-                        "{name} seed {seed}: at rest {:.3} mm, {:.4} rad from the goal",
+                        "{name} seed {seed}: at the end {:.3} mm, {:.4} rad from the goal, {} plans",
                         pe * 1e3,
-                        re
+                        re,
+                        r.plans
                     );
                     assert!(
                         pe < POS_TOL && re < ROT_TOL,

@@ -14,6 +14,7 @@ pub mod cost;
 pub mod icem;
 pub mod mppi;
 pub mod node;
+pub mod offline;
 pub mod optim;
 pub mod planner;
 pub mod prediction;

@@ -1,5 +1,6 @@
-//! The open-loop offline plan of `offline_wall`: the demo plans once itself (urcem-planner does not run) and hands
-//! the whole plan to the servo as one segment; the goal is judged on the truth at rest after its end.
+//! The open-loop offline plan of `offline_wall`: the demo plans itself (urcem-planner does not run) and hands the
+//! whole plan to the servo as one segment, again from where the arm came to rest when that is off the goal; the
+//! goal is judged on the truth at rest after the last plan's end.
 
 use shm_types::clock::monotonic_ns;
 use shm_types::{ServoState, VelocitySegment};
@@ -8,10 +9,13 @@ use sim_backend::world::Scene;
 use super::monitor::Monitor;
 
 /// The open-loop execution of an offline plan (`offline_wall`): plan once from the start state with the scene's
-/// offline parameters, publish the whole trajectory as one segment, wait until the arm has come to rest at its end.
+/// offline parameters, publish the whole trajectory as one segment, wait until the arm has come to rest at its end;
+/// off the goal there, plan again from where it stands ([`planner::offline::OfflineRun`]).
 #[derive(Debug, Default)]
 pub struct OfflineState {
-    plan: Option<(planner::Plan, f64)>,
+    run: Option<planner::offline::OfflineRun>,
+    /// A plan made, to publish at the next pass.
+    plan: Option<planner::Plan>,
     published_at: Option<u64>,
     end_ns: u64,
     pub error: Option<String>,
@@ -20,7 +24,8 @@ pub struct OfflineState {
 }
 
 impl OfflineState {
-    /// One pass of the loop: plan once the servo is Ready, then publish the plan as one segment.
+    /// One pass of the loop: plan once the servo is Ready (again when the arm came to rest off the goal), then
+    /// publish the plan as one segment.
     pub fn step(
         &mut self,
         scene: &Scene,
@@ -33,39 +38,30 @@ impl OfflineState {
         if js.servo_state != ServoState::Ready as u32 && self.published_at.is_none() {
             return Ok(());
         }
-        if self.plan.is_none() {
-            let mut p = planner::Planner::new(
+        let run = self.run.get_or_insert_with(|| {
+            planner::offline::OfflineRun::new(
                 scene,
                 &planner::Overrides {
                     seed: Some(seed),
                     ..Default::default()
                 },
-            )?;
-            if let Some(g) = scene.task.goals.first() {
-                p.set_goal(g.position.to_array(), g.orientation);
-            }
-            let state = planner::PlanState {
-                q: js.q,
-                qd: [0.0; 6],
-                qdd: [0.0; 6],
-                t_ns: monotonic_ns(),
-            };
-            let plan = p.tick(&state)?.clone();
-            let horizon = plan.dt * p.steps() as f64;
+            )
+        });
+        if self.plan.is_none() && run.due(&js) {
+            let plan = run.plan(&js)?;
             tracing::info!(
                 cost = plan.cost,
                 min_clearance = plan.min_clearance,
-                horizon,
+                horizon = plan.dt * (plan.q.len() - 1) as f64,
+                plan = run.plans(),
                 "offline plan ready"
             );
-            self.plan = Some((plan, horizon));
+            self.plan = Some(plan);
             // Planning took longer than the servo's stale bound: publish on the next call, from the newest
-            // JointState (the arm is at rest where it was planned from; the start is shifted to it below).
+            // JointState (the arm is at rest where it was planned from; the start is shifted to it).
             return Ok(());
         }
-        if self.published_at.is_none()
-            && let Some((plan, horizon)) = &self.plan
-        {
+        if let Some(plan) = self.plan.take() {
             let moved = (0..6).fold(0.0_f64, |m, j| m.max((js.q[j] - plan.q[0][j]).abs()));
             if moved > 0.01 {
                 self.error = Some(format!(
@@ -75,21 +71,8 @@ impl OfflineState {
             }
             let now = monotonic_ns();
             // The whole plan as one segment, starting one servo period from now (the servo's next tick finds it
-            // at its start), shifted to the measured position (the arm is at rest where it was planned from).
-            let mut seg = planner::node::segment_from_coefficients(
-                &plan.coefficients,
-                *horizon,
-                now + servo_period_ns,
-                shm_types::MAX_SEGMENT_STEPS,
-            );
-            for row in &mut seg.q[..seg.n as usize] {
-                for (x, (m, p)) in row.iter_mut().zip(js.q.iter().zip(&plan.q[0])) {
-                    *x += m - p;
-                }
-            }
-            seg.planned_from = js.header.seq;
-            seg.planned_from_stamp_ns = js.header.stamp_ns;
-            seg.cost = plan.cost;
+            // at its start).
+            let mut seg = run.segment(&plan, &js, now + servo_period_ns);
             seg.header.stamp_ns = now;
             pubr.publish(&seg)
                 .map_err(|e| anyhow::anyhow!("publishing the offline segment: {e}"))?;
@@ -116,7 +99,11 @@ impl OfflineState {
             return false;
         };
         let ok = pe < g.pos_tolerance && re < g.rot_tolerance;
-        if !ok && self.error.is_none() && !self.warned_off_goal {
+        let last_plan = self
+            .run
+            .as_ref()
+            .is_none_or(|r| r.plans() > planner::offline::MAX_FINISH_PLANS);
+        if !ok && last_plan && self.error.is_none() && !self.warned_off_goal {
             self.warned_off_goal = true;
             tracing::warn!(
                 pos_err_m = pe,
