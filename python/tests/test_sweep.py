@@ -70,7 +70,12 @@ def test_cli_reads_a_toml_config_and_writes_rows(tmp_path, capsys):
     assert sweep.main([str(p), "--workers", "1", "--out", str(out)]) == 0
     rows = json.loads(out.read_text())
     assert len(rows) == 1 and rows[0]["scene"] == "reaction"
-    assert "reaction" in capsys.readouterr().err
+    # The table is the result: on stdout; with --json stdout is the JSON and the table on stderr.
+    printed = capsys.readouterr()
+    assert "reaction" in printed.out and "episodes on" in printed.err
+    assert sweep.main([str(p), "--workers", "1", "--json"]) == 0
+    printed = capsys.readouterr()
+    assert json.loads(printed.out)[0]["scene"] == "reaction" and "reaction" in printed.err
 
 
 def test_cli_reports_a_missing_config(tmp_path, capsys):

@@ -221,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         rows = run_ray(task_list, address=args.ray or None)
     else:
         rows = run_local(task_list, args.workers)
-    print(table(rows), file=sys.stderr)
+    # The table is the result on a terminal (stdout); with --json, stdout is the JSON and the table goes to stderr.
+    print(table(rows), file=sys.stderr if args.json else sys.stdout)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(rows, indent=1))
