@@ -83,6 +83,10 @@ pub struct Args {
     /// (by default, as root or with CAP_SYS_NICE: servo loop SCHED_FIFO 80, planner and urcem-sim nice -5).
     #[arg(long)]
     pub no_realtime: bool,
+    /// The servo's tick rate, Hz (default config/servo-sim.toml's 125; an e-Series arm streams RTDE at 500, so the
+    /// servo may tick at up to 500 there with the same checks).
+    #[arg(long)]
+    pub servo_rate_hz: Option<f64>,
     /// Fault injection for tests: kill urcem-planner after this many seconds (SIGKILL) ...
     #[arg(long, hide = true)]
     pub kill_planner_at: Option<f64>,
@@ -180,6 +184,7 @@ pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
         withhold_truth: args.withhold_truth,
         sim_fault_port: args.sim_fault_port,
         realtime: realtime(args.no_realtime),
+        servo_rate_hz: args.servo_rate_hz,
     })?;
     eprintln!("{}", stack.realtime.describe());
 

@@ -53,6 +53,9 @@ pub struct Args {
     /// (by default, as root or with CAP_SYS_NICE: servo loop SCHED_FIFO 80, planner and urcem-sim nice -5).
     #[arg(long)]
     pub no_realtime: bool,
+    /// The servo's tick rate, Hz (default config/servo-sim.toml's 125; up to 500, RTDE's rate on an e-Series arm).
+    #[arg(long)]
+    pub servo_rate_hz: Option<f64>,
 }
 
 /// Restart backoff of a supervised process.
@@ -126,6 +129,7 @@ pub fn run(a: Args) -> anyhow::Result<u8> {
         withhold_truth: false,
         sim_fault_port: None,
         realtime: crate::demo::realtime(a.no_realtime),
+        servo_rate_hz: a.servo_rate_hz,
     })?;
     eprintln!("urcem up: {}", stack.realtime.describe());
     let rt_off = stack.realtime.why_not.is_some();

@@ -408,6 +408,27 @@ fn check_moving_obstacle(v: &Value) {
 }
 
 #[test]
+fn a_500_hz_servo_keeps_clear_of_the_moving_obstacle_and_returns_to_the_goal() {
+    let (code, v) = demo(
+        "servo500",
+        &[
+            "--scenario",
+            "moving_obstacle",
+            "--no-record",
+            "--servo-rate-hz",
+            "500",
+        ],
+    );
+    check_moving_obstacle(&v);
+    assert_eq!(code, 0);
+    // The servo ran at 500 Hz: its config as the demo wrote it (the plausibility window cut to 64 periods).
+    let out = std::env::temp_dir().join(format!("urcem-e2e-servo500-{}", std::process::id()));
+    let cfg = rt_loop::config::ServoConfig::load(&out.join("servo.toml")).unwrap();
+    assert_eq!(cfg.tick_config().period_ns, 2_000_000);
+    assert_eq!(cfg.plausibility.window_ms, 128.0);
+}
+
+#[test]
 fn moving_obstacle_keeps_clear_returns_and_repeats_with_the_same_seed() {
     let (code, a) = demo("mo-a", &["--scenario", "moving_obstacle", "--seed", "7"]);
     check_moving_obstacle(&a);

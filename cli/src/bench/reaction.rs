@@ -48,6 +48,9 @@ pub struct Args {
     /// Also record the runs to MCAP (off by default: the recorder would share the two cores).
     #[arg(long)]
     record: bool,
+    /// The servo's tick rate, Hz (default 125, config/servo-sim.toml; an e-Series arm allows up to 500).
+    #[arg(long)]
+    pub servo_rate_hz: Option<f64>,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -181,6 +184,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             withhold_truth: false,
             sim_fault_port: None,
             no_realtime: false,
+            servo_rate_hz: args.servo_rate_hz,
         };
         let stop = Arc::new(AtomicBool::new(false));
         let observer = reaction_truth::spawn(demo::domain_name(), scene.clone(), stop.clone())?;

@@ -50,6 +50,8 @@ pub struct Launch<'a> {
     pub sim_fault_port: Option<u16>,
     /// Real-time scheduling of the servo, planner and urcem-sim ([`procs::Realtime::probe`], or off).
     pub realtime: procs::Realtime,
+    /// The servo's tick rate (Hz) instead of config/servo-sim.toml's (checked by the servo's config loader).
+    pub servo_rate_hz: Option<f64>,
 }
 
 /// The running processes of a demo.
@@ -92,6 +94,19 @@ fn write_configs(l: &Launch<'_>) -> anyhow::Result<u64> {
     let mut servo = load_table(&cfg_dir.join("servo-sim.toml"))?;
     set(&mut servo, "robot", "host", l.addr.to_string().into());
     set(&mut servo, "ipc", "domain", l.domain.into());
+    if let Some(hz) = l.servo_rate_hz {
+        set(&mut servo, "servo", "rate_hz", hz.into());
+        // The plausibility window holds at most 64 periods (128 ms at 500 Hz): keep the file's where it fits.
+        let window = servo
+            .get("plausibility")
+            .and_then(|p| p.get("window_ms"))
+            .and_then(toml::Value::as_float)
+            .unwrap_or(200.0);
+        let fits = 64.0 * 1e3 / hz;
+        if window > fits {
+            set(&mut servo, "plausibility", "window_ms", fits.floor().into());
+        }
+    }
     if l.realtime.servo_fifo > 0 {
         set(
             &mut servo,
