@@ -300,6 +300,10 @@ pub enum Event {
     RuntimeError(String, String),
 }
 
+/// Events kept for [`Controller::take_events`]: a caller that never takes them (the real-time urcem-sim logs events
+/// as they happen instead) holds at most this many.
+pub const MAX_EVENTS: usize = 256;
+
 /// The simulated controller.
 pub struct Controller {
     cfg: ControllerConfig,
@@ -319,7 +323,10 @@ pub struct Controller {
     prev_elbow: DVec3,
     last_clearance: Option<f64>,
     clearance: Option<Clearance>,
-    events: Vec<Event>,
+    /// Events not taken yet, the oldest dropped beyond [`MAX_EVENTS`] (the real-time urcem-sim takes none).
+    events: std::collections::VecDeque<Event>,
+    /// Events dropped because nobody took them.
+    events_dropped: u64,
     tick: u64,
     protective_stops: u64,
     last_stop: Option<(StopCause, u64)>,
@@ -364,7 +371,8 @@ impl Controller {
             prev_elbow: elbow,
             last_clearance: None,
             clearance: None,
-            events: Vec::new(),
+            events: std::collections::VecDeque::new(),
+            events_dropped: 0,
             tick: 0,
             protective_stops: 0,
             last_stop: None,
@@ -455,9 +463,22 @@ impl Controller {
     pub fn gripper_mut(&mut self) -> Option<&mut super::gripper::GripperSim> {
         self.gripper.as_mut()
     }
-    /// Events since the last call.
+    /// Events since the last call (at most the newest [`MAX_EVENTS`]: see [`Controller::events_dropped`]).
     pub fn take_events(&mut self) -> Vec<Event> {
-        std::mem::take(&mut self.events)
+        self.events.drain(..).collect()
+    }
+
+    /// Events dropped, oldest first, because more than [`MAX_EVENTS`] waited to be taken.
+    pub fn events_dropped(&self) -> u64 {
+        self.events_dropped
+    }
+
+    fn push_event(&mut self, e: Event) {
+        if self.events.len() == MAX_EVENTS {
+            self.events.pop_front();
+            self.events_dropped += 1;
+        }
+        self.events.push_back(e);
     }
 
     /// RTDE wrote input int register `n` (called by the RTDE server for every input package that carries it).
@@ -513,7 +534,7 @@ impl Controller {
     }
 
     fn begin_program(&mut self, name: String, program: Program) {
-        self.events.push(Event::ProgramStarted(name.clone()));
+        self.push_event(Event::ProgramStarted(name.clone()));
         self.program_name = Some(name);
         self.program = Some(program);
         self.program_generation += 1;
@@ -559,7 +580,7 @@ impl Controller {
     pub(crate) fn reject_program(&mut self, name: &str, first_line: &str) {
         warn!(program = %name, "program not supported by urcem-sim: first line {first_line:?}");
         self.stop_program("replaced by a new program");
-        self.events.push(Event::ProgramRejected {
+        self.push_event(Event::ProgramRejected {
             name: name.to_string(),
             first_line: first_line.to_string(),
         });
@@ -590,7 +611,7 @@ impl Controller {
         if let Some(p) = self.program.take() {
             let name = self.program_name.clone().unwrap_or_default();
             info!(program = %name, reason, "program stopped");
-            self.events.push(Event::ProgramStopped(name, reason));
+            self.push_event(Event::ProgramStopped(name, reason));
             if self.arm.accepts_motion() {
                 let a = match &p {
                     Program::Control(c) => c.p.a_max.min(self.arm.config().stop_decel),
@@ -726,7 +747,7 @@ impl Controller {
 
     fn on_protective_stop(&mut self, cause: StopCause) {
         warn!(%cause, t_s = self.arm.now_ns() as f64 * 1e-9, "PROTECTIVE STOP");
-        self.events.push(Event::ProtectiveStop(cause));
+        self.push_event(Event::ProtectiveStop(cause));
         if self.program.is_some() && self.runtime == runtime_state::PLAYING {
             self.runtime = runtime_state::PAUSED;
             self.abort_program_motion();
@@ -769,7 +790,7 @@ impl Controller {
             ur_rtde::Action::Failed(msg) => {
                 let name = self.program_name.clone().unwrap_or_default();
                 warn!(program = %name, error = %msg, "runtime error: program stopped");
-                self.events.push(Event::RuntimeError(name, msg));
+                self.push_event(Event::RuntimeError(name, msg));
                 self.stop_program("runtime error");
             }
         }
@@ -798,7 +819,7 @@ impl Controller {
             if now > emu.watchdog_deadline_ns {
                 let register = p.watchdog_register.clone();
                 warn!(%register, min_hz = p.watchdog_hz, "RTDE input watchdog: register not updated in time, stopping program");
-                self.events.push(Event::WatchdogStop { register });
+                self.push_event(Event::WatchdogStop { register });
                 self.stop_program("RTDE input watchdog");
                 return;
             }
@@ -1018,6 +1039,28 @@ mod tests {
             ..ControllerConfig::default()
         };
         Controller::new(cfg)
+    }
+
+    #[test]
+    fn events_nobody_takes_are_bounded_the_oldest_dropped_and_counted() {
+        let mut c = running();
+        let n = MAX_EVENTS + 44;
+        for k in 0..n {
+            c.reject_program(&format!("p{k}"), "junk");
+        }
+        let events = c.take_events();
+        assert_eq!(events.len(), MAX_EVENTS);
+        assert_eq!(c.events_dropped(), (n - MAX_EVENTS) as u64);
+        assert!(
+            matches!(events.last(), Some(Event::ProgramRejected { name, .. }) if *name == format!("p{}", n - 1)),
+            "the newest kept: {:?}",
+            events.last()
+        );
+        assert!(c.take_events().is_empty(), "taken");
+        let dropped = c.events_dropped();
+        c.reject_program("again", "junk");
+        assert_eq!(c.take_events().len(), 1, "one rejection, nothing dropped");
+        assert_eq!(c.events_dropped(), dropped);
     }
 
     #[test]
