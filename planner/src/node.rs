@@ -48,7 +48,7 @@ use crate::bernstein::{self, DOF, NC, StartState, Window};
 use crate::prediction::Prediction;
 use crate::{Overrides, PlanState, Planner, PlannerError};
 pub use mocap::LossRule;
-use mocap::MocapLinks;
+use mocap::{MocapHealth, MocapLinks};
 use progress::TaskId;
 use task::{Progress, Sequencer, Target, pose_errors};
 use tasks::{Lifecycle, Plan as TaskPlan};
@@ -331,7 +331,10 @@ impl PlannerNode {
     }
 
     /// [`PlannerNode::tick`] writing into a caller-owned `out` (no 9 kB segment moved around; what a runner that
-    /// ticks thousands of times per second wants). On an error `out` is left as it was.
+    /// ticks thousands of times per second wants). On an error `out` is left as it was. In order: the inputs
+    /// stamped at or before the state (`fold_mocap`, `fold_tasks`), the state at effect and the speed cap, the
+    /// goals and the task's lifecycle (`track_task`), the trajectory (`choose_segment`), then the segment and the
+    /// status (`write_segment`, `write_status`).
     pub fn tick_into(
         &mut self,
         js: &JointState,
@@ -346,6 +349,40 @@ impl PlannerNode {
             self.receive_task(t);
         }
         let t_state = js.header.stamp_ns;
+        self.fold_mocap(t_state);
+        let health = self
+            .links
+            .expire(&mut self.planner, t_state, self.cfg.mocap_timeout_ns);
+        let t_eff = t_state + self.cfg.lead_ns;
+        let state = state_at_effect(js, self.last.as_ref(), t_eff, self.cfg.lead_ns);
+        if std::mem::take(&mut self.hold_at_start) {
+            let tol = (
+                shm_types::TASK_DEFAULT_POS_TOLERANCE,
+                shm_types::TASK_DEFAULT_ROT_TOLERANCE,
+            );
+            self.hold_here(&state, tol);
+        }
+        self.fold_tasks(js, &state);
+        self.cap_speed(&state);
+        let servo = ServoState::from_u32(js.servo_state);
+        if !matches!(servo, Some(ServoState::Following) | Some(ServoState::Ready)) {
+            // Paused, stopping or faulted: a warm start from the old plan would describe a motion that never
+            // happened.
+            self.planner.reset();
+            self.last = None;
+        }
+
+        let (pos_err, rot_err) = self.track_task(js, &state, &health);
+        let (plan, from_s, cost, kind) = self.choose_segment(js, &state, servo, &health)?;
+        self.write_segment(&mut out.segment, &plan, from_s, cost, js);
+        self.write_status(&mut out.status, kind, (pos_err, rot_err), &health, js);
+        out.kind = kind;
+        Ok(())
+    }
+
+    /// Folds in the queued mocap frames stamped at or before `t_state` (the world model's obstacles; a follow
+    /// task's goal from its body).
+    fn fold_mocap(&mut self, t_state: u64) {
         while let Some(m) = self.pending_mocap.front() {
             if m.header.stamp_ns > t_state {
                 break;
@@ -376,36 +413,32 @@ impl PlannerNode {
             }
             self.pending_mocap.pop_front();
         }
-        let health = self
-            .links
-            .expire(&mut self.planner, t_state, self.cfg.mocap_timeout_ns);
-        let t_eff = t_state + self.cfg.lead_ns;
-        let state = state_at_effect(js, self.last.as_ref(), t_eff, self.cfg.lead_ns);
-        if std::mem::take(&mut self.hold_at_start) {
-            let tol = (
-                shm_types::TASK_DEFAULT_POS_TOLERANCE,
-                shm_types::TASK_DEFAULT_ROT_TOLERANCE,
-            );
-            self.hold_here(&state, tol);
-        }
+    }
+
+    /// Judges and applies the queued task commands stamped at or before the state's stamp, in turn.
+    fn fold_tasks(&mut self, js: &JointState, state: &PlanState) {
+        let t_state = js.header.stamp_ns;
         while self
             .pending_tasks
             .front()
             .is_some_and(|t| t.header.stamp_ns <= t_state)
         {
             if let Some(t) = self.pending_tasks.pop_front() {
-                self.apply_task(&t, js, &state);
+                self.apply_task(&t, js, state);
             }
         }
-        self.cap_speed(&state);
-        let servo = ServoState::from_u32(js.servo_state);
-        if !matches!(servo, Some(ServoState::Following) | Some(ServoState::Ready)) {
-            // Paused, stopping or faulted: a warm start from the old plan would describe a motion that never
-            // happened.
-            self.planner.reset();
-            self.last = None;
-        }
+    }
 
+    /// The goal sequence and the task lifecycle on the measured state: goals reached, the task ended (a failed
+    /// one holds where the arm comes to rest), the task status frame, mocap losses counted. Returns the errors to
+    /// the current target (m, rad).
+    fn track_task(
+        &mut self,
+        js: &JointState,
+        state: &PlanState,
+        health: &MocapHealth,
+    ) -> (f64, f64) {
+        let t_state = js.header.stamp_ns;
         let kin = self.planner.world().robot().fk(&js.q);
         let object = self.planner.world().pushable(self.seq.object());
         let (goal, reached) = (self.seq.index(), self.seq.reached());
@@ -450,7 +483,7 @@ impl PlannerNode {
                 self.life.current().pos_tolerance_m,
                 self.life.current().rot_tolerance_rad,
             );
-            self.hold_here(&state, tol);
+            self.hold_here(state, tol);
         }
         self.life.write(&mut self.task_status);
         self.task_status.header.stamp_ns = t_state;
@@ -461,6 +494,21 @@ impl PlannerNode {
             self.status.mocap_stops += 1;
         }
         self.lost = lost;
+        (pos_err, rot_err)
+    }
+
+    /// The trajectory to publish and how: the brake-and-hold of a mocap loss, else the CEM's plan (out of a lost
+    /// body's set while evading), or the hold when settled at the task's last goal. Returns the polynomial, the
+    /// time into it the segment starts at (s), its cost and kind.
+    fn choose_segment(
+        &mut self,
+        js: &JointState,
+        state: &PlanState,
+        servo: Option<ServoState>,
+        health: &MocapHealth,
+    ) -> Result<(LastPlan, f64, f64, SegmentKind), NoSegment> {
+        let t_eff = state.t_ns;
+        let lost = health.lost > 0;
         let (dt, steps) = (self.planner.dt(), self.planner.steps());
         // While holding, every segment is the rest of one braking trajectory (re-planning a brake every tick would
         // only approach rest, never reach it), started afresh when the servo does not follow our last segment.
@@ -477,7 +525,7 @@ impl PlannerNode {
             let stop = if health.must_stop() {
                 true
             } else {
-                let b = self.braking(&state)?;
+                let b = self.braking(state)?;
                 let clear = self.stop_is_clear(&b, t_eff);
                 stop_brake = Some(b);
                 clear
@@ -491,10 +539,10 @@ impl PlannerNode {
         if !self.holding || !follows_last {
             self.brake = None;
         }
-        let (plan_poly, from_s, cost, kind) = if self.holding {
+        Ok(if self.holding {
             let b = match (self.brake, stop_brake) {
                 (Some(b), _) | (None, Some(b)) => b,
-                (None, None) => self.braking(&state)?,
+                (None, None) => self.braking(state)?,
             };
             self.brake = Some(b);
             let from_s = t_eff.saturating_sub(b.t0_ns) as f64 * 1e-9;
@@ -506,7 +554,7 @@ impl PlannerNode {
             } else {
                 SegmentKind::Plan
             };
-            let planned = match self.planner.tick(&state) {
+            let planned = match self.planner.tick(state) {
                 Ok(plan) => (
                     LastPlan {
                         coefficients: plan.coefficients,
@@ -528,7 +576,7 @@ impl PlannerNode {
             let settled = if lost {
                 None
             } else {
-                self.settled(&state, t_eff, follows_last)?
+                self.settled(state, t_eff, follows_last)?
             };
             self.settle = settled;
             match settled {
@@ -538,8 +586,21 @@ impl PlannerNode {
                 }
                 None => planned,
             }
-        };
-        let seg = &mut out.segment;
+        })
+    }
+
+    /// The segment of `plan` from `from_s` on, stamped with the state it was planned from; remembers it as the
+    /// last one published.
+    fn write_segment(
+        &mut self,
+        seg: &mut VelocitySegment,
+        plan_poly: &LastPlan,
+        from_s: f64,
+        cost: f64,
+        js: &JointState,
+    ) {
+        let t_state = js.header.stamp_ns;
+        let t_eff = t_state + self.cfg.lead_ns;
         segment_into(
             seg,
             &plan_poly.coefficients,
@@ -561,9 +622,20 @@ impl PlannerNode {
         self.next_seq += 1;
         self.last = Some(LastPlan {
             seq: seg.header.seq,
-            ..plan_poly
+            ..*plan_poly
         });
+    }
 
+    /// The planner status of this tick.
+    fn write_status(
+        &mut self,
+        out: &mut PlannerStatus,
+        kind: SegmentKind,
+        (pos_err, rot_err): (f64, f64),
+        health: &MocapHealth,
+        js: &JointState,
+    ) {
+        let t_state = js.header.stamp_ns;
         let st = &mut self.status;
         st.header.stamp_ns = t_state;
         st.header.seq = st.ticks;
@@ -594,13 +666,11 @@ impl PlannerNode {
         st.invalid_obstacles = health.invalid;
         st.mocap_lost = health.lost;
         st.mocap_lost_body = [0; shm_types::NAME_LEN];
-        if let Some(name) = self.links.lost_body(&health) {
+        if let Some(name) = self.links.lost_body(health) {
             let n = name.len().min(shm_types::NAME_LEN);
             st.mocap_lost_body[..n].copy_from_slice(&name.as_bytes()[..n]);
         }
-        out.status = *st;
-        out.kind = kind;
-        Ok(())
+        *out = *st;
     }
 
     /// The braking trajectory from `state` (the fastest stop the planner's hull limits allow, ending at rest; from
