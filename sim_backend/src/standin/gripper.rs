@@ -458,7 +458,6 @@ impl GripperSim {
         let p = &self.parts[i];
         let c = p.pose.pos;
         let half_z = 0.5 * p.extent_along(DVec3::Z);
-        let bottom = c.z - half_z;
         let floor = self
             .supports
             .iter()
@@ -467,7 +466,10 @@ impl GripperSim {
                 l.x.abs() <= s.half.x && l.y.abs() <= s.half.y
             })
             .map(|s| s.top)
-            .filter(|top| *top <= bottom + 1e-3)
+            // A support whose top is below the part's centre is the one it rests on, also when the part was let go
+            // a little inside that top (placed within a millimetre's tolerance, and held a millimetre off its
+            // grasp point): it must not fall through the tray's floor onto the table.
+            .filter(|top| *top <= c.z)
             .fold(f64::NEG_INFINITY, f64::max);
         let name = p.part.name.clone();
         if floor.is_finite() {
@@ -678,6 +680,47 @@ mod tests {
         assert_eq!(g.get(Var::Pos), 0);
         g.set(&[(Var::Act, 0)]);
         assert_eq!(g.get(Var::Flt), fault::NONE);
+    }
+
+    #[test]
+    fn a_part_let_go_a_little_inside_the_tray_floor_lands_on_it_not_on_the_table() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../config/scenes/pick_place.toml");
+        let scene = Scene::load(&path).unwrap();
+        let mut g = GripperSim::for_scene(&scene);
+        g.set(&[(Var::Act, 1)]);
+        let part = &scene.parts[0];
+        let grasp = part.pose.point(part.grasp_offset);
+        // Gripped 1 mm above its grasp point (the part hangs 1 mm low in the fingers) ...
+        let at_grasp = tcp_at(grasp + DVec3::new(0.0, 0.0, 0.001));
+        for _ in 0..300 {
+            g.step(0.002, &at_grasp);
+        }
+        g.set(&[(Var::Pos, 255), (Var::Spe, 255), (Var::Gto, 1)]);
+        for _ in 0..500 {
+            g.step(0.002, &at_grasp);
+        }
+        assert_eq!(g.held(), Some(0));
+        // ... and placed in tray B 1 mm below the place pose: its bottom 2 mm inside the floor (top z = -0.126).
+        let floor_top = -0.126;
+        let place = DVec3::new(0.22, -0.45, grasp.z - 0.001);
+        let at_place = tcp_at(place);
+        g.step(0.002, &at_place);
+        let bottom = g.parts()[0].pose.pos.z - part.half_extents.z;
+        assert!(
+            (bottom - (floor_top - 0.002)).abs() < 1e-6,
+            "bottom {bottom}"
+        );
+        g.set(&[(Var::Pos, 0), (Var::Gto, 1)]);
+        for _ in 0..500 {
+            g.step(0.002, &at_place);
+        }
+        assert_eq!(g.held(), None);
+        let bottom = g.parts()[0].pose.pos.z - part.half_extents.z;
+        assert!(
+            (bottom - floor_top).abs() < 1e-9,
+            "resting on the tray floor: bottom {bottom}"
+        );
     }
 
     #[test]
