@@ -87,6 +87,10 @@ pub struct Args {
     /// servo may tick at up to 500 there with the same checks).
     #[arg(long)]
     pub servo_rate_hz: Option<f64>,
+    /// The planner plans only on joint states, not also at once on a mocap frame that moves a tracked obstacle
+    /// into the followed plan (the planner config's `react_to_mocap = false`; the baseline of that reaction).
+    #[arg(long)]
+    pub no_mocap_ticks: bool,
     /// Fault injection for tests: kill urcem-planner after this many seconds (SIGKILL) ...
     #[arg(long, hide = true)]
     pub kill_planner_at: Option<f64>,
@@ -185,6 +189,7 @@ pub fn run_summary(args: &Args) -> anyhow::Result<DemoSummary> {
         sim_fault_port: args.sim_fault_port,
         realtime: realtime(args.no_realtime),
         servo_rate_hz: args.servo_rate_hz,
+        react_to_mocap: !args.no_mocap_ticks,
     })?;
     eprintln!("{}", stack.realtime.describe());
 

@@ -234,19 +234,23 @@ fn lockstep(
         .subscriber_with_buffer::<VelocitySegment>(64)
         .context("subscribing to the re-run planner's segments")?;
     let timeout = Duration::from_secs_f64(args.segment_timeout);
-    walk_lockstep(args, rec, items, stop, true, |_, js, mocap| {
+    walk_lockstep(args, rec, items, stop, true, |want, js, mocap, reacted| {
         for m in mocap {
             pub_mocap
                 .publish_raw(m)
                 .map_err(|e| anyhow::anyhow!("publishing MocapFrame: {e}"))?;
         }
-        pub_js
-            .publish_raw(js)
-            .map_err(|e| anyhow::anyhow!("publishing JointState: {e}"))?;
+        // A segment a mocap frame started is planned from the state the previous one was: already sent.
+        if !reacted {
+            pub_js
+                .publish_raw(js)
+                .map_err(|e| anyhow::anyhow!("publishing JointState: {e}"))?;
+        }
         let deadline = Instant::now() + timeout;
         loop {
+            // Both planners number their segments from 0: the answer is the one with the recorded number.
             if let Some(s) = seg_sub.next_frame()?
-                && s.planned_from == js.header.seq
+                && s.header.seq >= want.header.seq
             {
                 return Ok(Ok(s));
             }
@@ -266,16 +270,17 @@ fn lockstep(
 type Answer = Result<VelocitySegment, String>;
 
 /// The walk both lock-step re-runs share: for each recorded segment in order, the JointState it was planned from
-/// and the mocap frames it had folded in since the previous one go to `rerun`, whose answer is compared with the
-/// recorded segment bit for bit. With `give_up`, three segments without an answer before any identical one end the
-/// run (nothing is re-running).
+/// and the mocap frames it had folded in since the previous one go to `rerun`, with whether a mocap frame started
+/// it (its state is the previous segment's: the planner reacted to the last of those frames, `PlannerNode::
+/// react_into`), and the answer is compared with the recorded segment bit for bit. With `give_up`, three segments
+/// without an answer before any identical one end the run (nothing is re-running).
 fn walk_lockstep(
     args: &Args,
     rec: &reader::Recording,
     items: &[Item],
     stop: &StopFlag,
     give_up: bool,
-    mut rerun: impl FnMut(&VelocitySegment, &JointState, &[&MocapFrame]) -> anyhow::Result<Answer>,
+    mut rerun: impl FnMut(&VelocitySegment, &JointState, &[&MocapFrame], bool) -> anyhow::Result<Answer>,
 ) -> anyhow::Result<ReplayStats> {
     let Recorded {
         segments: recorded,
@@ -285,6 +290,7 @@ fn walk_lockstep(
     } = recorded(args, rec, items)?;
     let mut stats = ReplayStats::default();
     let mut next_mocap = 0usize;
+    let mut previous: Option<u64> = None;
     for want in &recorded {
         if stop.is_set() {
             stats.interrupted = true;
@@ -299,7 +305,9 @@ fn walk_lockstep(
             );
         };
         let upto = frames_upto(want, js, &mocap, next_mocap, by_seq);
-        let answer = rerun(want, js, &mocap[next_mocap..upto])?;
+        let reacted = previous == Some(want.planned_from);
+        previous = Some(want.planned_from);
+        let answer = rerun(want, js, &mocap[next_mocap..upto], reacted)?;
         stats.mocap += (upto - next_mocap) as u64;
         next_mocap = upto;
         stats.joint_states += 1;
@@ -445,13 +453,34 @@ fn lockstep_in_process(
         .build()
         .context("starting the rollout threads")?;
     let mut node = planner::PlannerNode::new(&scene, &cfg.node_config())?;
-    let mut frames: Vec<MocapFrame> = Vec::with_capacity(planner::node::MOCAP_QUEUE);
-    walk_lockstep(args, rec, items, stop, false, |_, js, mocap| {
-        frames.clear();
-        frames.extend(mocap.iter().map(|m| **m));
+    let mut out = Box::new(planner::NodeTick {
+        segment: VelocitySegment::default(),
+        status: shm_types::PlannerStatus::default(),
+        kind: planner::SegmentKind::Plan,
+    });
+    walk_lockstep(args, rec, items, stop, false, |_, js, mocap, reacted| {
+        // As urcem-planner: each frame at its arrival (a reaction ends the frames of this segment), then the
+        // state's own tick.
+        for m in mocap {
+            match pool.install(|| node.react_into(m, &mut out)) {
+                Ok(true) => return Ok(Ok(out.segment)),
+                Ok(false) => {}
+                Err(e) => {
+                    return Ok(Err(format!(
+                        "the re-run planned none on a mocap frame ({e})"
+                    )));
+                }
+            }
+        }
+        if reacted {
+            return Ok(Err(
+                "the re-run did not react to the mocap frame the recorded segment reacted to"
+                    .into(),
+            ));
+        }
         Ok(pool
-            .install(|| node.tick(js, &frames, None))
-            .map(|out| out.segment)
+            .install(|| node.tick_into(js, &[], None, &mut out))
+            .map(|()| out.segment)
             .map_err(|e| format!("the re-run planned none ({e})")))
     })
 }

@@ -130,6 +130,7 @@ pub fn run(a: Args) -> anyhow::Result<u8> {
         sim_fault_port: None,
         realtime: crate::demo::realtime(a.no_realtime),
         servo_rate_hz: a.servo_rate_hz,
+        react_to_mocap: true,
     })?;
     eprintln!("urcem up: {}", stack.realtime.describe());
     let rt_off = stack.realtime.why_not.is_some();

@@ -191,6 +191,7 @@ struct Tally {
     stop_causes: Vec<String>,
     tick_ms: Vec<f64>,
     planner_ticks: usize,
+    mocap_ticks: usize,
     invalid_obstacles_max: u32,
     max_tracking: f64,
     max_cmd_vel: f64,
@@ -434,14 +435,7 @@ impl Episode {
             let r = self.pool.install(|| node.tick_into(&js, &[], None, out));
             let ms = t0.elapsed().as_secs_f64() * 1e3;
             if r.is_ok() {
-                self.tally.tick_ms.push(ms);
-                self.tally.planner_ticks += 1;
-                let (st, kind) = (self.out.status, self.out.kind);
-                self.tally.best_cost.push((self.time_s(), st.best_cost));
-                self.on_status(&st, kind);
-                status = Some(st);
-                // Published now (compute time is not simulated): the servo takes it at its next tick.
-                self.pending = true;
+                status = Some(self.on_planned(ms));
             }
         }
         let t_s = self.time_s();
@@ -615,10 +609,32 @@ impl Episode {
         Some(js)
     }
 
+    /// A mocap frame arrives: folded in at once, and, if it moved a tracked obstacle into the followed plan, the
+    /// planner plans now (`PlannerNode::react_into`, as `urcem-planner` does); the servo takes that segment at its
+    /// next tick.
     fn on_mocap(&mut self, f: &MocapFrame) {
-        if self.planner_on {
-            self.node.receive_mocap(f);
+        if !self.planner_on {
+            return;
         }
+        let t0 = Instant::now();
+        let (node, out) = (&mut self.node, &mut *self.out);
+        let r = self.pool.install(|| node.react_into(f, out));
+        if let Ok(true) = r {
+            self.tally.mocap_ticks += 1;
+            self.on_planned(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+
+    /// Books a tick that produced a segment (in `out`) and returns its status.
+    fn on_planned(&mut self, ms: f64) -> PlannerStatus {
+        self.tally.tick_ms.push(ms);
+        self.tally.planner_ticks += 1;
+        let (st, kind) = (self.out.status, self.out.kind);
+        self.tally.best_cost.push((self.time_s(), st.best_cost));
+        self.on_status(&st, kind);
+        // Published now (compute time is not simulated): the servo takes it at its next tick.
+        self.pending = true;
+        st
     }
 
     fn on_status(&mut self, st: &PlannerStatus, kind: SegmentKind) {
@@ -749,6 +765,7 @@ impl Episode {
                 planner_tick_p50_ms: finite_or_zero(tick.p50),
                 planner_tick_p99_ms: finite_or_zero(tick.p99),
                 planner_ticks: t.planner_ticks,
+                mocap_ticks: t.mocap_ticks,
                 servo_period_err_p99_us: 0.0,
                 servo_overruns: 0,
                 reaction_latency_p50_ms: None,

@@ -67,6 +67,9 @@ pub struct RunSummary {
     pub planner_tick_p99_ms: f64,
     /// Planner ticks.
     pub planner_ticks: usize,
+    /// Of those, the ticks a mocap frame started: it moved a tracked obstacle into the followed plan
+    /// (`PlannerNode::react_into`).
+    pub mocap_ticks: usize,
     /// Servo period error p99 (µs, absolute value): 0 in an episode, where every servo tick runs on simulated
     /// time exactly.
     pub servo_period_err_p99_us: f64,

@@ -47,6 +47,10 @@ pub struct PlannerConfig {
     /// Advance through the scene's goal sequence when a goal is reached.
     #[serde(default = "default_true")]
     pub advance_goals: bool,
+    /// Plan at once when a mocap frame moves a tracked obstacle into the followed plan, instead of at the next
+    /// state (`PlannerNode::react_into`); false plans only on states.
+    #[serde(default = "default_true")]
+    pub react_to_mocap: bool,
     /// Steps of the published segment (2..=64); the plan's polynomial is resampled on this grid.
     #[serde(default = "default_segment_points")]
     pub segment_points: usize,
@@ -201,6 +205,7 @@ impl PlannerConfig {
             mocap_loss_speed_max: default_loss_speed_max(),
             mocap_loss_evade_ms: default_loss_evade_ms(),
             advance_goals: true,
+            react_to_mocap: true,
             segment_points: default_segment_points(),
             predict_obstacles: true,
             obstacle_velocity_tau_ms: default_velocity_tau_ms(),
@@ -217,6 +222,7 @@ impl PlannerConfig {
             lead_ns: (self.lead_ms * 1e6).round() as u64,
             mocap_timeout_ns: (self.mocap_timeout_ms * 1e6).round() as u64,
             advance_goals: self.advance_goals,
+            react_to_mocap: self.react_to_mocap,
             segment_points: self.segment_points,
             prediction: self.prediction(),
             mocap_loss: crate::node::LossRule {

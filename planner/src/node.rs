@@ -58,6 +58,9 @@ use tasks::{Lifecycle, Plan as TaskPlan};
 pub const MOCAP_QUEUE: usize = 32;
 /// Task commands held between ticks: each one gets its answer in the task status, in order.
 pub const TASK_QUEUE: usize = 8;
+/// Published segments remembered before the last one (the servo reports the one it follows one period late; a
+/// mocap-triggered tick can come in between).
+const EARLIER: usize = 3;
 
 /// The node's settings (the per-tick part of the planner config, [`crate::config::PlannerConfig::node_config`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -69,6 +72,9 @@ pub struct NodeConfig {
     pub mocap_timeout_ns: u64,
     /// Advance through the goal sequence when a goal is reached (else hold the goal, counting every return).
     pub advance_goals: bool,
+    /// Plan at once on a mocap frame that moves a tracked obstacle into the followed plan
+    /// ([`PlannerNode::react_into`]); false only folds the frame.
+    pub react_to_mocap: bool,
     /// Points of the published segment (2..=64).
     pub segment_points: usize,
     /// Obstacle velocity estimation and prediction.
@@ -95,6 +101,7 @@ impl Default for NodeConfig {
             lead_ns: 4_000_000,
             mocap_timeout_ns: 250_000_000,
             advance_goals: true,
+            react_to_mocap: true,
             segment_points: 41,
             prediction: Prediction::default(),
             mocap_loss: LossRule::default(),
@@ -150,14 +157,21 @@ struct LastPlan {
 }
 
 impl LastPlan {
-    /// (q, qd, qdd) of the plan at `t_ns` (held at rest past its end).
+    /// (q, qd, qdd) of the plan at `t_ns` (held at rest past its end; before its start, extrapolated back along
+    /// its first velocity, as the servo samples a segment it took early: a mocap-triggered tick's segment reaches
+    /// the servo before the time it takes effect).
     fn sample(&self, t_ns: u64) -> ([f64; DOF], [f64; DOF], [f64; DOF]) {
         let t = (t_ns.saturating_sub(self.t0_ns) as f64 * 1e-9).min(self.horizon);
+        let back = self.t0_ns.saturating_sub(t_ns) as f64 * 1e-9;
         let mut q = [0.0; DOF];
         let mut qd = [0.0; DOF];
         let mut qdd = [0.0; DOF];
         for j in 0..DOF {
             (q[j], qd[j], qdd[j]) = bernstein::eval(&self.coefficients[j], self.horizon, t);
+            if back > 0.0 {
+                q[j] -= qd[j] * back;
+                qdd[j] = 0.0;
+            }
         }
         (q, qd, qdd)
     }
@@ -176,6 +190,13 @@ pub struct PlannerNode {
     /// The newest mocap frame folded in, as [`VelocitySegment::mocap_seq`] names it.
     mocap_tag: u32,
     last: Option<LastPlan>,
+    /// The segments published before `last`, newest first: a mocap-triggered tick publishes again before the servo
+    /// reports that it follows the segment before (what `state_at_effect` continues from).
+    earlier: [Option<LastPlan>; EARLIER],
+    /// The newest state a tick planned from (a mocap-triggered tick plans from it again).
+    last_js: Option<JointState>,
+    /// Ticks started by a mocap frame ([`PlannerNode::react_into`]).
+    mocap_ticks: u64,
     next_seq: u64,
     status: PlannerStatus,
     /// Status slot of each of the planner's cost terms.
@@ -269,6 +290,9 @@ impl PlannerNode {
             pending_tasks: VecDeque::with_capacity(TASK_QUEUE),
             mocap_tag: 0,
             last: None,
+            earlier: [None; EARLIER],
+            last_js: None,
+            mocap_ticks: 0,
             next_seq: 0,
             status,
             term_slots,
@@ -348,13 +372,86 @@ impl PlannerNode {
         if let Some(t) = task {
             self.receive_task(t);
         }
-        let t_state = js.header.stamp_ns;
-        self.fold_mocap(t_state);
+        self.tick_at(js, js.header.stamp_ns, out)
+    }
+
+    /// A mocap frame at its arrival, for a runner that plans when the world changes, not only when the arm reports
+    /// (`urcem-planner`, the episodes): the frame is queued and folded in at once with every frame before it, then,
+    /// if it moved a tracked obstacle into the followed plan, a tick runs now, from the newest state a tick planned
+    /// from ([`PlannerNode::tick_into`]), at the frame's stamp: the plan starts at `stamp + lead_ns`, on the followed
+    /// plan (the same state-at-effect rule), and the servo takes it at its next tick instead of a period later.
+    ///
+    /// "Into the followed plan": the last published plan, rolled out from `stamp + lead_ns` over the horizon with the
+    /// obstacles as now predicted, is no longer collision-free ([`crate::cost::CostModel::collision_free`]: inside
+    /// a pair's safety distance, or closing faster than the barrier allows). A frame that changes nothing the plan
+    /// cares about only folds. What a reacting tick does is a function of the frames and states in the order they
+    /// arrived, which a recording keeps (`mocap_seq`, `planned_from`): `urcem replay --lockstep` re-runs them.
+    ///
+    /// Returns whether `out` holds a new segment (on an error `out` is left as it was). No tick while holding for
+    /// a lost body, before the first state, while the servo does not follow, or for a frame stamped before the
+    /// state.
+    pub fn react_into(&mut self, m: &MocapFrame, out: &mut NodeTick) -> Result<bool, NoSegment> {
+        self.receive_mocap(m);
+        let t = m.header.stamp_ns;
+        self.fold_mocap(t);
+        let (Some(js), Some(last)) = (self.last_js, self.last) else {
+            return Ok(false);
+        };
+        if !self.cfg.react_to_mocap
+            || self.holding
+            || t <= js.header.stamp_ns
+            || ServoState::from_u32(js.servo_state) != Some(ServoState::Following)
+        {
+            return Ok(false);
+        }
+        let t_eff = t + self.cfg.lead_ns;
+        let dt = self.planner.dt();
+        self.links.predict(&mut self.planner, t_eff, dt);
+        self.roll_out_hold(&last, t_eff);
+        if self
+            .planner
+            .cost_model()
+            .collision_free(&self.stop_probe.1, 0)
+        {
+            return Ok(false);
+        }
+        self.tick_at(&js, t, out)?;
+        self.mocap_ticks += 1;
+        Ok(true)
+    }
+
+    /// The published segment the servo follows in state `js`, if it is one of ours it still remembers.
+    fn followed(&self, js: &JointState) -> Option<&LastPlan> {
+        if ServoState::from_u32(js.servo_state) != Some(ServoState::Following) {
+            return None;
+        }
+        std::iter::once(&self.last)
+            .chain(&self.earlier)
+            .flatten()
+            .find(|p| p.seq == js.segment_seq)
+    }
+
+    /// Ticks started by a mocap frame so far ([`PlannerNode::react_into`]).
+    pub fn mocap_ticks(&self) -> u64 {
+        self.mocap_ticks
+    }
+
+    /// The tick of [`PlannerNode::tick_into`] from state `js`, at `t_tick` (≥ the state's stamp: the stamp for a
+    /// state's tick, a mocap frame's for a reacting one): inputs stamped at or before `t_tick` are folded in, the
+    /// obstacles judged on that clock, and the plan starts at `t_tick + lead_ns`.
+    fn tick_at(
+        &mut self,
+        js: &JointState,
+        t_tick: u64,
+        out: &mut NodeTick,
+    ) -> Result<(), NoSegment> {
+        self.last_js = Some(*js);
+        self.fold_mocap(t_tick);
         let health = self
             .links
-            .expire(&mut self.planner, t_state, self.cfg.mocap_timeout_ns);
-        let t_eff = t_state + self.cfg.lead_ns;
-        let state = state_at_effect(js, self.last.as_ref(), t_eff, self.cfg.lead_ns);
+            .expire(&mut self.planner, t_tick, self.cfg.mocap_timeout_ns);
+        let t_eff = t_tick + self.cfg.lead_ns;
+        let state = state_at_effect(js, self.followed(js), self.last.as_ref(), t_eff);
         if std::mem::take(&mut self.hold_at_start) {
             let tol = (
                 shm_types::TASK_DEFAULT_POS_TOLERANCE,
@@ -374,7 +471,7 @@ impl PlannerNode {
 
         let (pos_err, rot_err) = self.track_task(js, &state, &health);
         let (plan, from_s, cost, kind) = self.choose_segment(js, &state, servo, &health)?;
-        self.write_segment(&mut out.segment, &plan, from_s, cost, js);
+        self.write_segment(&mut out.segment, &plan, from_s, cost, js, t_eff);
         self.write_status(&mut out.status, kind, (pos_err, rot_err), &health, js);
         out.kind = kind;
         Ok(())
@@ -598,9 +695,9 @@ impl PlannerNode {
         from_s: f64,
         cost: f64,
         js: &JointState,
+        t_eff: u64,
     ) {
         let t_state = js.header.stamp_ns;
-        let t_eff = t_state + self.cfg.lead_ns;
         segment_into(
             seg,
             &plan_poly.coefficients,
@@ -620,6 +717,8 @@ impl PlannerNode {
         seg.cost = finite_or(cost, 1e9);
         seg.mocap_seq = self.mocap_tag;
         self.next_seq += 1;
+        self.earlier.rotate_right(1);
+        self.earlier[0] = self.last;
         self.last = Some(LastPlan {
             seq: seg.header.seq,
             ..*plan_poly
@@ -992,14 +1091,20 @@ fn finite_or(v: f64, cap: f64) -> f64 {
 /// The state the arm will have when the new segment takes effect (`stamp + lead`, ARCHITECTURE.md "The planner
 /// process"): while the servo follows our last segment, the velocity and acceleration that segment commands then, and
 /// the measured position advanced along it; otherwise the servo's own command extrapolated over the lead time.
+///
+/// `followed` is the segment the state says the servo follows, `newest` the last one published: the same one,
+/// unless a mocap-triggered tick published after the state. The servo takes the newest at its next tick, and each
+/// plan starts on the one before (offset by how far the arm was from it), so while the servo follows one of ours
+/// the arm at `t_eff` is where the newest says, offset by how far the measured position is from the newest at the
+/// state's stamp (sampled back before its start, as the servo does): the offset an earlier plan already took in is
+/// not counted twice.
 fn state_at_effect(
     js: &JointState,
-    last: Option<&LastPlan>,
+    followed: Option<&LastPlan>,
+    newest: Option<&LastPlan>,
     t_eff: u64,
-    lead_ns: u64,
 ) -> PlanState {
-    let following = ServoState::from_u32(js.servo_state) == Some(ServoState::Following);
-    if let Some(lp) = last.filter(|lp| following && js.segment_seq == lp.seq) {
+    if let (Some(_), Some(lp)) = (followed, newest) {
         let (q_then, _, _) = lp.sample(js.header.stamp_ns);
         let (q_eff, qd, qdd) = lp.sample(t_eff);
         let mut q = js.q;
@@ -1013,7 +1118,7 @@ fn state_at_effect(
             t_ns: t_eff,
         };
     }
-    let dt = lead_ns as f64 * 1e-9;
+    let dt = t_eff.saturating_sub(js.header.stamp_ns) as f64 * 1e-9;
     let mut s = PlanState {
         q: js.q,
         qd: js.qd_cmd,

@@ -1066,3 +1066,185 @@ fn a_slower_task_keeps_every_joint_under_its_fraction_and_a_preempting_one_slows
         under_cap_at.unwrap()
     );
 }
+
+// Mocap-triggered ticks
+
+#[test]
+fn a_mocap_frame_that_moves_the_obstacle_into_the_followed_plan_starts_a_tick_at_once_and_one_that_does_not_only_folds()
+ {
+    let s = scene("moving_obstacle");
+    let mut n = node(&s);
+    let q0 = start_q(&s);
+    let far = [1.2, 1.2, 1.5];
+    let mut t = T0;
+    let mut f = frame(1, t - MS, "obstacle", far, true);
+    n.tick(&ready(0, t, q0), &[f], None).unwrap();
+    let mut js = ready(0, t, q0);
+    for k in 1..20u64 {
+        t += 8 * MS;
+        js = following(&n, k, t);
+        f = frame(k + 1, t - MS, "obstacle", far, true);
+        n.tick(&js, &[f], None).unwrap();
+    }
+    let mut out = NodeTick {
+        segment: VelocitySegment::default(),
+        status: PlannerStatus::default(),
+        kind: SegmentKind::Plan,
+    };
+    let before = n.last.unwrap();
+
+    // Stamped after the state, far from the arm: folded at once, no tick.
+    let quiet = frame(30, t + 2 * MS, "obstacle", [1.2, 1.19, 1.5], true);
+    assert!(!n.react_into(&quiet, &mut out).unwrap());
+    assert!((intruder_pose(&n) - DVec3::new(1.2, 1.19, 1.5)).length() < 1e-12);
+    assert_eq!(n.last.unwrap().seq, before.seq, "nothing published");
+    assert_eq!(n.mocap_ticks(), 0);
+
+    // On the TCP: a tick now, from the newest state, at the frame's stamp.
+    let tcp = tcp_of(&n, &js.q);
+    let t_m = t + 3 * MS;
+    let hit = frame(31, t_m, "obstacle", tcp.to_array(), true);
+    assert!(n.react_into(&hit, &mut out).unwrap());
+    assert_eq!(n.mocap_ticks(), 1);
+    let seg = out.segment;
+    assert_eq!(seg.header.seq, before.seq + 1);
+    assert_eq!(
+        seg.planned_from, js.header.seq,
+        "planned from the newest state"
+    );
+    assert_eq!(seg.planned_from_stamp_ns, js.header.stamp_ns);
+    assert_eq!(
+        seg.t0_ns,
+        t_m + n.config().lead_ns,
+        "takes effect a lead after the frame"
+    );
+    assert_eq!(seg.mocap_seq, mocap_tag(&hit));
+    assert!(seg.validate().is_ok());
+    // It starts where the followed plan is then: continuous commands.
+    let (_, qd_then, _) = before.sample(seg.t0_ns);
+    for j in 0..DOF {
+        assert!(
+            (seg.qd[0][j] - qd_then[j]).abs() < 1e-9,
+            "joint {j}: starts at {} where the followed plan commands {}",
+            seg.qd[0][j],
+            qd_then[j]
+        );
+    }
+
+    // The next state still reports the segment before (the servo takes the new one at its next tick): the plan
+    // continues from the newest segment, not from the one the state names.
+    let reacted = n.last.unwrap();
+    t += 8 * MS;
+    let mut next = ready(20, t, js.q);
+    let (q_b, qd_b, qdd_b) = before.sample(t);
+    next.q = q_b;
+    next.qd = qd_b;
+    next.qd_cmd = qd_b;
+    next.qdd_cmd = qdd_b;
+    next.segment_seq = before.seq;
+    next.servo_state = ServoState::Following as u32;
+    let b = n.tick(&next, &[], None).unwrap();
+    let (_, qd_new, _) = reacted.sample(t + n.config().lead_ns);
+    for j in 0..DOF {
+        assert!(
+            (b.segment.qd[0][j] - qd_new[j]).abs() < 1e-9,
+            "joint {j}: the next plan starts at {} where the reacting segment commands {}",
+            b.segment.qd[0][j],
+            qd_new[j]
+        );
+    }
+}
+
+#[test]
+fn no_mocap_tick_before_the_first_state_or_while_the_servo_does_not_follow() {
+    let s = scene("moving_obstacle");
+    let mut n = node(&s);
+    let q0 = start_q(&s);
+    let mut out = NodeTick {
+        segment: VelocitySegment::default(),
+        status: PlannerStatus::default(),
+        kind: SegmentKind::Plan,
+    };
+    let tcp = tcp_of(&n, &q0);
+    let hit = frame(1, T0, "obstacle", tcp.to_array(), true);
+    assert!(
+        !n.react_into(&hit, &mut out).unwrap(),
+        "no state yet: nothing to plan from"
+    );
+    n.tick(&ready(0, T0 + MS, q0), &[], None).unwrap();
+    let hit = frame(2, T0 + 3 * MS, "obstacle", tcp.to_array(), true);
+    assert!(
+        !n.react_into(&hit, &mut out).unwrap(),
+        "the servo is Ready, not following: the next state's tick plans"
+    );
+    assert_eq!(n.mocap_ticks(), 0);
+}
+
+/// (q, qd) of plan `p` at `t` as the servo samples a segment (before its start, extrapolated back).
+fn servo_sample(p: &LastPlan, t: u64) -> ([f64; DOF], [f64; DOF]) {
+    let (q, qd, _) = p.sample(t);
+    (q, qd)
+}
+
+#[test]
+fn with_mocap_ticks_between_states_a_servo_that_takes_the_newest_segment_moves_on_without_a_jump() {
+    let s = scene("moving_obstacle");
+    let mut n = node(&s);
+    let q0 = start_q(&s);
+    let mut out = NodeTick {
+        segment: VelocitySegment::default(),
+        status: PlannerStatus::default(),
+        kind: SegmentKind::Plan,
+    };
+    // The intruder sweeps through in front of the arm at 0.5 m/s, a frame every 4 ms; the servo ticks every 8 ms
+    // and takes the newest segment; each state's tick comes after the servo's.
+    let mut body = DVec3::new(0.55, -0.9, 0.35);
+    let (mut t, mut fseq) = (T0, 0u64);
+    n.tick(
+        &ready(0, t, q0),
+        &[frame(0, t - MS, "obstacle", body.to_array(), true)],
+        None,
+    )
+    .unwrap();
+    let mut followed = n.last.unwrap();
+    let mut worst = 0.0f64;
+    for k in 1..300u64 {
+        // Two frames in this servo period, each perhaps starting a tick.
+        for off in [2 * MS, 6 * MS] {
+            body.y += 0.5 * 0.004;
+            fseq += 1;
+            n.react_into(
+                &frame(fseq, t + off, "obstacle", body.to_array(), true),
+                &mut out,
+            )
+            .unwrap();
+        }
+        t += 8 * MS;
+        // The servo's tick: it switches to the newest segment; where it was going and where that one says must agree.
+        let newest = n.last.unwrap();
+        let (q_was, _) = servo_sample(&followed, t);
+        if newest.seq != followed.seq {
+            let (q_new, _) = servo_sample(&newest, t);
+            for j in 0..DOF {
+                worst = worst.max((q_new[j] - q_was[j]).abs());
+            }
+            followed = newest;
+        }
+        let (q, qd) = servo_sample(&followed, t);
+        let mut js = ready(k, t, q);
+        js.qd = qd;
+        js.qd_cmd = qd;
+        js.segment_seq = followed.seq;
+        js.servo_state = ServoState::Following as u32;
+        n.tick(&js, &[], None).unwrap();
+    }
+    assert!(n.mocap_ticks() > 0, "the sweep started ticks");
+    eprintln!(
+        "{} mocap ticks; largest jump {worst:.2e} rad",
+        n.mocap_ticks()
+    );
+    assert!(
+        worst < 1e-3,
+        "the newest segment jumps {worst} rad from the followed one"
+    );
+}

@@ -723,9 +723,39 @@ impl<F: Frame> Subscriber<F> {
         self.stats
     }
 
-    /// The listener, for a custom iceoryx2 WaitSet over several topics.
+    /// The listener, for a custom iceoryx2 WaitSet over several topics ([`wait_any`]).
     pub fn listener(&self) -> &Listener<Service> {
         &self.listener
+    }
+}
+
+/// Sleeps until the publisher of any of `listeners` (the [`Subscriber::listener`]s of several topics) signals a new
+/// frame, a signal arrives or `timeout` passes; returns whether a wake-up arrived. The wake-ups stay pending: take
+/// the frames, then consume them with [`Subscriber::clear_wakeups`] on each subscriber before the next wait (else it
+/// returns at once). For a process that must act on whichever topic speaks first (the planner: a new state or a new
+/// mocap frame); one topic alone is [`Subscriber::wait`].
+pub fn wait_any(listeners: &[&Listener<Service>], timeout: Duration) -> Result<bool, ReceiveError> {
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Service>()
+        .map_err(|_| ReceiveError::Wait)?;
+    let guards = listeners
+        .iter()
+        .map(|l| waitset.attach_notification(*l))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|_| ReceiveError::Wait)?;
+    let mut woke = false;
+    let run = waitset.wait_and_process_once_with_timeout(
+        |_| {
+            woke = true;
+            CallbackProgression::Continue
+        },
+        timeout,
+    );
+    drop(guards);
+    match run {
+        Ok(_) => Ok(woke),
+        Err(_) => Err(ReceiveError::Wait),
     }
 }
 

@@ -273,3 +273,48 @@ fn invalid_domain_names_are_refused() {
         assert!(err.to_string().contains("domain"), "{err}");
     }
 }
+
+#[test]
+fn wait_any_wakes_on_whichever_topic_speaks_and_times_out_on_silence() {
+    let domain = unique_domain("wa");
+    let node = domain.node("wait-any").unwrap();
+    let mut js_pub = node.publisher::<JointState>().unwrap();
+    let mut mocap_pub = node.publisher::<MocapFrame>().unwrap();
+    let mut js_sub = node.subscriber::<JointState>().unwrap();
+    let mut mocap_sub = node.subscriber::<MocapFrame>().unwrap();
+    let quiet = shm_types::ipc::wait_any(
+        &[js_sub.listener(), mocap_sub.listener()],
+        Duration::from_millis(20),
+    )
+    .unwrap();
+    assert!(!quiet, "no publisher spoke: the wait times out");
+
+    mocap_pub.publish(&MocapFrame::default()).unwrap();
+    let woke = shm_types::ipc::wait_any(
+        &[js_sub.listener(), mocap_sub.listener()],
+        Duration::from_secs(5),
+    )
+    .unwrap();
+    assert!(woke, "the second topic's frame wakes the wait");
+    assert!(mocap_sub.next_frame().unwrap().is_some());
+    assert!(js_sub.next_frame().unwrap().is_none());
+    js_sub.clear_wakeups().unwrap();
+    mocap_sub.clear_wakeups().unwrap();
+
+    js_pub.publish(&JointState::default()).unwrap();
+    let woke = shm_types::ipc::wait_any(
+        &[js_sub.listener(), mocap_sub.listener()],
+        Duration::from_secs(5),
+    )
+    .unwrap();
+    assert!(woke, "the first topic's frame wakes the wait");
+    assert!(js_sub.next_frame().unwrap().is_some());
+    js_sub.clear_wakeups().unwrap();
+    mocap_sub.clear_wakeups().unwrap();
+    let again = shm_types::ipc::wait_any(
+        &[js_sub.listener(), mocap_sub.listener()],
+        Duration::from_millis(20),
+    )
+    .unwrap();
+    assert!(!again, "consumed wake-ups do not wake the next wait");
+}

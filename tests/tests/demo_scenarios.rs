@@ -639,6 +639,11 @@ fn replaying_a_recorded_demo_into_a_fresh_planner_gives_the_same_segments() {
     // Record a run of the moving-obstacle scenario (mocap frames, joint states, segments).
     let (_, v) = demo("rec", &["--scenario", "moving_obstacle", "--duration", "8"]);
     assert!(v["planner_ticks"].as_u64().unwrap() > 100, "{v}");
+    // Ticks a mocap frame started (the sphere sweeping into the plan) are re-run too, from the frames' order.
+    assert!(
+        v["mocap_ticks"].as_u64().unwrap() > 0,
+        "the recorded run has mocap-triggered ticks: {v}"
+    );
     let out = std::env::temp_dir().join(format!("urcem-e2e-rec-{}", std::process::id()));
     let rec = out.join("run.mcap");
     assert!(rec.is_file(), "the demo recorded {}", rec.display());

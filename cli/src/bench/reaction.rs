@@ -51,6 +51,10 @@ pub struct Args {
     /// The servo's tick rate, Hz (default 125, config/servo-sim.toml; an e-Series arm allows up to 500).
     #[arg(long)]
     pub servo_rate_hz: Option<f64>,
+    /// The planner plans only on joint states, not also at once on a mocap frame that moves the obstacle into the
+    /// followed plan: the baseline of that reaction.
+    #[arg(long)]
+    no_mocap_ticks: bool,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -185,6 +189,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             sim_fault_port: None,
             no_realtime: false,
             servo_rate_hz: args.servo_rate_hz,
+            no_mocap_ticks: args.no_mocap_ticks,
         };
         let stop = Arc::new(AtomicBool::new(false));
         let observer = reaction_truth::spawn(demo::domain_name(), scene.clone(), stop.clone())?;

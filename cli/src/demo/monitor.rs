@@ -59,6 +59,8 @@ pub struct Monitor {
     pub goals: GoalJudge,
     /// Planner tick durations, ms.
     pub planner_tick_ms: Vec<f64>,
+    /// Planner ticks a mocap frame started (a status planned from the same state as the one before).
+    pub mocap_ticks: usize,
     /// Servo period errors, µs.
     pub servo_period_err_us: Vec<f64>,
     /// Reaction latencies, ms.
@@ -99,6 +101,8 @@ pub struct Monitor {
     pub obstacle_trail: Vec<(f64, f64)>,
     /// A mocap frame put an obstacle into the plan being followed at this time (ns), waiting for the reaction.
     pending_reaction: Option<u64>,
+    /// That frame as a segment names the newest frame it folded in (`VelocitySegment::mocap_seq`).
+    pending_reaction_tag: u32,
     /// Per tracked obstacle: its body has been seen valid at least once (until all have, the planner holds the
     /// unseen ones as invalid by design, which is not a fault).
     seen_tracked: Vec<bool>,
@@ -145,6 +149,7 @@ impl Monitor {
             samples: Vec::new(),
             goals: GoalJudge::new(scene, t0_ns),
             planner_tick_ms: Vec::new(),
+            mocap_ticks: 0,
             servo_period_err_us: Vec::new(),
             reaction_ms: Vec::new(),
             replan_ms: Vec::new(),
@@ -162,6 +167,7 @@ impl Monitor {
             pushable_trail: Vec::new(),
             obstacle_trail: Vec::new(),
             pending_reaction: None,
+            pending_reaction_tag: 0,
             reaction_armed: true,
             intruded_plan: None,
             seen_tracked: vec![false; n_tracked],
@@ -190,6 +196,12 @@ impl Monitor {
         }
         while let Some(p) = self.planner.next_frame()? {
             self.planner_tick_ms.push(p.tick_ns as f64 * 1e-6);
+            if self
+                .last_planner
+                .is_some_and(|l| l.planned_from == p.planned_from && l.ticks < p.ticks)
+            {
+                self.mocap_ticks += 1;
+            }
             self.planned_min_clearance_m = self.planned_min_clearance_m.min(p.min_clearance_m);
             let reached_before = self.last_planner.map_or(0, |l| l.goals_reached);
             // A restarted planner counts from zero again: a goal index already reached is not reached twice.
@@ -280,6 +292,7 @@ impl Monitor {
         if let Some(seg) = plan {
             if self.reaction_armed && !was_in_path && self.plan_within(&seg, 0.0) {
                 self.pending_reaction = Some(m.header.stamp_ns);
+                self.pending_reaction_tag = planner::node::mocap_tag(m);
                 self.intruded_plan = Some(Box::new(seg));
                 self.reaction_armed = false;
             } else if !self.reaction_armed && !self.plan_within(&seg, REARM_M) {
@@ -387,11 +400,13 @@ impl Monitor {
                 .fold(0.0, f64::max),
             _ => 0.0,
         };
-        // The reaction: the first command on the wire from a segment planned from a state at or after the mocap
-        // frame that put the obstacle into the path, that either moves away from the obstacle compared with what
-        // the plan it ran into would have commanded now, or follows a plan that keeps clear of it.
+        // The reaction: the first command on the wire from a segment planned after the mocap frame that put the
+        // obstacle into the path (from a state at or after it, or folding it in: a tick the frame started), that
+        // either moves away from the obstacle compared with what the plan it ran into would have commanded now, or
+        // follows a plan that keeps clear of it.
         if let (Some(t_m), Some(s)) = (self.pending_reaction, &seg)
-            && s.planned_from_stamp_ns >= t_m
+            && (s.planned_from_stamp_ns >= t_m
+                || (s.mocap_seq != 0 && s.mocap_seq >= self.pending_reaction_tag))
         {
             let ms = js.header.stamp_ns.saturating_sub(t_m) as f64 * 1e-6;
             if self.replan_ms.len() == self.reaction_ms.len() {

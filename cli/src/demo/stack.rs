@@ -52,6 +52,8 @@ pub struct Launch<'a> {
     pub realtime: procs::Realtime,
     /// The servo's tick rate (Hz) instead of config/servo-sim.toml's (checked by the servo's config loader).
     pub servo_rate_hz: Option<f64>,
+    /// The planner also plans at once on a mocap frame that moves a tracked obstacle into the followed plan.
+    pub react_to_mocap: bool,
 }
 
 /// The running processes of a demo.
@@ -132,6 +134,7 @@ fn write_configs(l: &Launch<'_>) -> anyhow::Result<u64> {
     planner_cfg.insert("threads".into(), (PLANNER_THREADS as i64).into());
     // Holding one goal (moving obstacle): count every return into the tolerance instead of advancing.
     planner_cfg.insert("advance_goals".into(), l.scenario.advance_goals.into());
+    planner_cfg.insert("react_to_mocap".into(), l.react_to_mocap.into());
     // The goal progress survives a planner restart (--kill/--restart-planner-at); a new run starts afresh.
     let state_dir = out.join("state");
     if state_dir.exists() {

@@ -80,6 +80,7 @@ impl DemoSummary {
             planner_tick_p50_ms: tick.p50,
             planner_tick_p99_ms: tick.p99,
             planner_ticks: tick.n,
+            mocap_ticks: m.mocap_ticks,
             servo_period_err_p99_us: per.p99,
             servo_overruns: m.last_servo.map_or(0, |s| s.overruns),
             reaction_latency_p50_ms: opt(reaction.p50),

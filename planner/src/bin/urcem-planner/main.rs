@@ -1,7 +1,8 @@
-//! `urcem-planner`: one warm-started CEM tick per new `JointState`, published as a `VelocitySegment` (ARCHITECTURE.md,
-//! "The planner process").
+//! `urcem-planner`: one warm-started CEM tick per new `JointState`, and one more whenever a mocap frame moves a
+//! tracked obstacle into the followed plan, each published as a `VelocitySegment` (ARCHITECTURE.md, "The planner
+//! process").
 //!
-//! A thin runner around [`planner::PlannerNode`], which does the whole tick (mocap folding by stamp, staleness and
+//! A thin runner around [`planner::PlannerNode`], which does the whole tick (mocap folding, staleness and
 //! mocap loss, task commands, goal sequencing, the state at effect, obstacle prediction, the segment, the status).
 //! Here: the iceoryx2 topics, the clock (late states are skipped, the tick is timed), systemd notification, signals,
 //! and the goal-progress file (`state_dir`), read at start and rewritten atomically when the progress changes.
@@ -136,9 +137,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let mut js_sub = ipc.subscriber::<JointState>()?;
     let mut mocap_sub = ipc.subscriber_with_buffer::<MocapFrame>(planner::node::MOCAP_QUEUE)?;
     let mut task_sub = ipc.subscriber_with_buffer::<TaskCommand>(planner::node::TASK_QUEUE)?;
-    let mut seg_pub = ipc.publisher::<VelocitySegment>()?;
-    let mut status_pub = ipc.publisher::<PlannerStatus>()?;
-    let mut task_status_pub = ipc.publisher::<TaskStatus>()?;
+    let seg_pub = ipc.publisher::<VelocitySegment>()?;
+    let status_pub = ipc.publisher::<PlannerStatus>()?;
+    let task_status_pub = ipc.publisher::<TaskStatus>()?;
 
     let term = shm_types::signals::StopFlag::install().context("installing signal handlers")?;
     let p = node.planner();
@@ -155,8 +156,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
     let mut last_superseded = 0u64;
     let mut last_watchdog = 0u64;
     let mut failures = 0u64;
-    let mut holding = false;
-    let mut ticks = 0u64;
+    let mut out_pubs = Outputs {
+        segment: seg_pub,
+        status: status_pub,
+        task_status: task_status_pub,
+        holding: false,
+        ticks: 0,
+    };
     let mut store_failures = 0u64;
     // The node writes each tick's segment and status here (allocated once).
     let mut out = Box::new(NodeTick {
@@ -164,24 +170,42 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         status: PlannerStatus::default(),
         kind: SegmentKind::Plan,
     });
+    let mut no_plan = |e: &dyn std::fmt::Display| {
+        failures += 1;
+        if failures.is_power_of_two() {
+            tracing::warn!(error = %e, count = failures, "no plan from this state; the servo brakes");
+        }
+    };
 
     while !term.is_set() {
-        js_sub.wait(Duration::from_millis(50))?;
+        // Whichever speaks first: a new state, or a mocap frame that may call for a plan at once.
+        shm_types::ipc::wait_any(
+            &[js_sub.listener(), mocap_sub.listener()],
+            Duration::from_millis(50),
+        )?;
+        // Consumed before the frames are taken: a frame published meanwhile wakes the next wait.
+        js_sub.clear_wakeups()?;
+        mocap_sub.clear_wakeups()?;
         let now = monotonic_ns();
         if now - last_watchdog > 1_000_000_000 {
             let _ = notifier.watchdog();
             last_watchdog = now;
         }
-        // The state first, then the mocap frames and task commands: the node folds in exactly the frames stamped
-        // at or before the state it plans from (later ones wait for the next tick).
-        let js = js_sub.latest()?;
+        // Each mocap frame at its arrival, in order: folded in, and a tick now from the newest state if it moved a
+        // tracked obstacle into the followed plan (`PlannerNode::react_into`). Then the task commands, then the
+        // newest state's own tick.
         while let Some(m) = mocap_sub.next_frame()? {
-            node.receive_mocap(&m);
+            let tick_start = monotonic_ns();
+            match node.react_into(&m, &mut out) {
+                Ok(true) => out_pubs.publish(&node, &mut out, monotonic_ns() - tick_start),
+                Ok(false) => {}
+                Err(e) => no_plan(&e),
+            }
         }
         while let Some(t) = task_sub.next_frame()? {
             node.receive_task(&t);
         }
-        let Some(js) = js else { continue };
+        let Some(js) = js_sub.latest()? else { continue };
         let superseded = js_sub.stats().superseded;
         node.count_skipped(superseded - last_superseded);
         last_superseded = superseded;
@@ -190,42 +214,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             continue;
         }
         let tick_start = monotonic_ns();
-        match node.tick_into(&js, &[], None, &mut out) {
-            Ok(()) => {}
-            Err(e) => {
-                failures += 1;
-                if failures.is_power_of_two() {
-                    tracing::warn!(error = %e, count = failures, "no plan from this state; the servo brakes");
-                }
-                continue;
-            }
-        };
-        let tick_ns = monotonic_ns() - tick_start;
-        if (out.kind == SegmentKind::MocapLost) != holding {
-            holding = out.kind == SegmentKind::MocapLost;
-            if holding {
-                tracing::warn!(
-                    body = out.status.mocap_lost_body_str(),
-                    lost = out.status.mocap_lost,
-                    "mocap lost: braking to rest and holding"
-                );
-            } else {
-                tracing::info!("mocap back: planning again");
-            }
-        }
-        out.segment.header.stamp_ns = monotonic_ns();
-        if let Err(e) = seg_pub.publish_raw(&out.segment) {
-            tracing::warn!(error = %e, "segment publish failed");
+        if let Err(e) = node.tick_into(&js, &[], None, &mut out) {
+            no_plan(&e);
             continue;
         }
-        ticks += 1;
-        let mut status = out.status;
-        status.tick_ns = tick_ns;
-        status.header.stamp_ns = monotonic_ns();
-        let _ = status_pub.publish(&status);
-        let mut task_status = *node.task_status();
-        task_status.header.stamp_ns = status.header.stamp_ns;
-        let _ = task_status_pub.publish(&task_status);
+        out_pubs.publish(&node, &mut out, monotonic_ns() - tick_start);
         if let Some((file, _)) = &progress {
             let now = node.progress();
             if saved != Some(now) {
@@ -241,6 +234,55 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
     }
-    tracing::info!(ticks, skipped = node.status().skipped, "planner stopped");
+    let ticks = out_pubs.ticks;
+    tracing::info!(
+        ticks,
+        mocap_ticks = node.mocap_ticks(),
+        skipped = node.status().skipped,
+        "planner stopped"
+    );
     Ok(())
+}
+
+/// The planner's publishers, and what it logs about what it publishes.
+struct Outputs {
+    segment: shm_types::ipc::Publisher<VelocitySegment>,
+    status: shm_types::ipc::Publisher<PlannerStatus>,
+    task_status: shm_types::ipc::Publisher<TaskStatus>,
+    /// The last segment was a mocap-loss hold.
+    holding: bool,
+    /// Segments published.
+    ticks: u64,
+}
+
+impl Outputs {
+    /// Publishes a tick's segment, then its status and the task status, stamped now; `tick_ns` is how long the
+    /// tick took.
+    fn publish(&mut self, node: &PlannerNode, out: &mut NodeTick, tick_ns: u64) {
+        if (out.kind == SegmentKind::MocapLost) != self.holding {
+            self.holding = out.kind == SegmentKind::MocapLost;
+            if self.holding {
+                tracing::warn!(
+                    body = out.status.mocap_lost_body_str(),
+                    lost = out.status.mocap_lost,
+                    "mocap lost: braking to rest and holding"
+                );
+            } else {
+                tracing::info!("mocap back: planning again");
+            }
+        }
+        out.segment.header.stamp_ns = monotonic_ns();
+        if let Err(e) = self.segment.publish_raw(&out.segment) {
+            tracing::warn!(error = %e, "segment publish failed");
+            return;
+        }
+        self.ticks += 1;
+        let mut status = out.status;
+        status.tick_ns = tick_ns;
+        status.header.stamp_ns = monotonic_ns();
+        let _ = self.status.publish(&status);
+        let mut task_status = *node.task_status();
+        task_status.header.stamp_ns = status.header.stamp_ns;
+        let _ = self.task_status.publish(&task_status);
+    }
 }
