@@ -18,6 +18,7 @@ use pyo3::types::PyDict;
 use shm_types::ipc::Subscriber;
 use shm_types::{JointState, OperatorKind, TaskCommand, TaskKind, TaskState, WorldTruth};
 
+use crate::args::{fraction_byte, timeout_s, wait_s};
 use crate::{UrcemError, err};
 use drivers::robotiq::RobotiqClient;
 
@@ -123,11 +124,7 @@ impl Controller {
         kind: OperatorKind,
         timeout: f64,
     ) -> PyResult<Bound<'py, PyAny>> {
-        if !(timeout.is_finite() && timeout > 0.0 && timeout <= 3600.0) {
-            return Err(UrcemError::new_err(format!(
-                "timeout {timeout}: allowed 0 < s ≤ 3600"
-            )));
-        }
+        let timeout = timeout_s(timeout, "timeout", 3600.0)?;
         let client = &mut self.client;
         let a = PyIdle::run(py, |idle| {
             client.operator(kind, Duration::from_secs_f64(timeout), &mut |_| {}, idle)
@@ -211,21 +208,11 @@ impl Controller {
         let pos = u8::try_from(pos).map_err(|_| {
             UrcemError::new_err(format!("pos {pos}: allowed 0 (open) to 255 (closed)"))
         })?;
-        let frac = |name: &str, x: f64| {
-            if (0.0..=1.0).contains(&x) {
-                Ok((x * 255.0).round() as u8)
-            } else {
-                Err(UrcemError::new_err(format!(
-                    "{name} {x}: a fraction in [0, 1]"
-                )))
-            }
-        };
-        let (speed, force) = (frac("speed", speed)?, frac("force", force)?);
-        if !(timeout.is_finite() && timeout > 0.0 && timeout <= 600.0) {
-            return Err(UrcemError::new_err(format!(
-                "timeout {timeout}: allowed 0 < s ≤ 600"
-            )));
-        }
+        let (speed, force) = (
+            fraction_byte(speed, "speed")?,
+            fraction_byte(force, "force")?,
+        );
+        let timeout = timeout_s(timeout, "timeout", 600.0)?;
         let deadline = Duration::from_secs_f64(timeout);
         let slot = &mut self.gripper;
         let t0 = std::time::Instant::now();
@@ -355,11 +342,7 @@ impl Controller {
         py: Python<'py>,
         timeout: f64,
     ) -> PyResult<Option<Bound<'py, PyAny>>> {
-        if !(timeout.is_finite() && (0.0..=3600.0).contains(&timeout)) {
-            return Err(UrcemError::new_err(format!(
-                "timeout {timeout}: allowed 0 to 3600 s"
-            )));
-        }
+        let timeout = wait_s(timeout, "timeout", 3600.0)?;
         let client = &mut self.client;
         let deadline = std::time::Instant::now() + Duration::from_secs_f64(timeout);
         let s = PyIdle::run(py, |idle| {
