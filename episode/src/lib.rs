@@ -44,6 +44,7 @@ use sim_backend::standin::controller::{Controller, ControllerConfig, Event, Snap
 use sim_backend::standin::mocap::MocapConfig;
 use sim_backend::standin::script::{ScriptOutcome, run_script};
 use sim_backend::standin::worldmodel::SceneModel;
+pub use sim_backend::world::truth_advance::TruthSchedule;
 use sim_backend::world::{Scene, TaskKind};
 
 pub use scenario::{GoalEvent, Scenario};
@@ -107,6 +108,10 @@ pub struct EpisodeConfig {
     pub planner: bool,
     /// Fault injection: mocap frames captured in this window (simulated s) never reach the planner.
     pub mocap_outage_s: Option<(f64, f64)>,
+    /// When the truth computes its mesh distances exactly: [`TruthSchedule::Conservative`] (the default) wherever
+    /// a contact or one of the summary's minima could depend on them, which gives the summary every-cycle
+    /// evaluation would give at a fraction of the cost; [`TruthSchedule::EveryCycle`] at every controller cycle.
+    pub truth: TruthSchedule,
 }
 
 impl EpisodeConfig {
@@ -150,6 +155,7 @@ impl EpisodeConfig {
             servo_phase_ns: 5_000_000,
             planner: true,
             mocap_outage_s: None,
+            truth: TruthSchedule::Conservative,
         })
     }
 }
@@ -163,7 +169,8 @@ pub struct Step {
     pub joint_state: JointState,
     /// The planner's status of this period, if it planned.
     pub planner: Option<PlannerStatus>,
-    /// The smallest true clearance during the period, m.
+    /// The smallest true clearance during the period, m: exact when it is at most the run's smallest so far or
+    /// when anything touches; otherwise, on [`TruthSchedule::Conservative`], possibly a lower bound of it.
     pub clearance_m: f64,
     /// Whether the episode is over (done, or out of time).
     pub done: bool,
@@ -286,7 +293,7 @@ impl Episode {
                 arm: cfg.arm.clone(),
                 ..ControllerConfig::default()
             },
-            Box::new(SceneModel::new(scene.clone())?),
+            Box::new(SceneModel::new(scene.clone())?.with_truth_schedule(cfg.truth)),
         );
         // The control program as urcem-servo renders and uploads it (the address is not used: nothing connects).
         let mut servo_cfg = cfg.servo.clone();
@@ -666,6 +673,16 @@ impl Episode {
     /// The simulated controller's last cycle (true and reported joint state, TCP pose, tracked bodies, clearance).
     pub fn snapshot(&self) -> &Snapshot {
         &self.latest
+    }
+
+    /// How many of the truth's group evaluations (per obstacle, per pushable, the self pairs) so far were exact
+    /// and how many reported a lower bound ([`EpisodeConfig::truth`]).
+    pub fn truth_counts(&self) -> sim_backend::world::truth_advance::TruthCounts {
+        self.latest
+            .truth
+            .as_ref()
+            .map(|t| t.counts)
+            .unwrap_or_default()
     }
 
     /// The arm's true joint positions (rad).

@@ -2,7 +2,8 @@
 //! collision_avoidance, seed 1) per planner configuration (default 500 × 8 × 1 and 1000 × 8 × 1), each until the
 //! scenario is done or `--duration` simulated seconds; prints simulated seconds per wall-clock second, the planner
 //! tick's median and p99 (wall clock), the process's CPU time per simulated second, the configuration and the
-//! machine's load.
+//! machine's load. `--truth every-cycle` runs the mesh truth exactly at every controller cycle instead of by
+//! conservative advancement (the episode's default), to measure what that saves.
 
 use std::time::Instant;
 
@@ -26,9 +27,31 @@ pub struct Args {
     /// Planner configurations, BATCHxSTEPSxITERATIONS, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "500x8x1,1000x8x1")]
     configs: Vec<String>,
+    /// When the mesh truth computes its distances exactly.
+    #[arg(long, value_enum, default_value_t = Truth::Conservative)]
+    truth: Truth,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+}
+
+/// `--truth`: [`episode::TruthSchedule`] on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum Truth {
+    /// Where a contact or a recorded minimum could depend on it (the summary is the same).
+    Conservative,
+    /// At every controller cycle.
+    EveryCycle,
+}
+
+impl Truth {
+    fn schedule(self) -> episode::TruthSchedule {
+        match self {
+            Truth::Conservative => episode::TruthSchedule::Conservative,
+            Truth::EveryCycle => episode::TruthSchedule::EveryCycle,
+        }
+    }
 }
 
 /// One configuration's result.
@@ -50,6 +73,13 @@ struct Row {
     tick_max_ms: f64,
     success: bool,
     goals_reached: usize,
+    /// The summary's minimum mesh clearance (obstacles) and self clearance, m, and collisions: the same for either
+    /// `--truth`.
+    min_clearance_m: f64,
+    min_self_clearance_m: f64,
+    collisions: u32,
+    /// The share of the truth's group evaluations that were exact.
+    truth_exact: f64,
 }
 
 fn parse(c: &str) -> anyhow::Result<(usize, usize, usize)> {
@@ -109,7 +139,8 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             method: None,
             mocap_outage: None,
         };
-        let cfg = crate::episode::config(&ep_args)?;
+        let mut cfg = crate::episode::config(&ep_args)?;
+        cfg.truth = args.truth.schedule();
         let cpu0 = cpu_seconds();
         let start = Instant::now();
         let mut ep = Episode::new(cfg)?;
@@ -134,19 +165,23 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             tick_max_ms: t.max,
             success: s.run.success,
             goals_reached: s.run.goals.iter().filter(|g| g.reached).count(),
+            min_clearance_m: s.run.min_clearance_m,
+            min_self_clearance_m: s.run.min_self_clearance_m,
+            collisions: s.run.collisions,
+            truth_exact: ep.truth_counts().exact_fraction(),
         });
     }
     let load_after = load_average();
     eprintln!(
-        "episodes of {} (seed {}, {} rollout threads, {cpus} CPUs; load average {load_before} before, {load_after} after):",
-        args.scene, args.seed, args.threads
+        "episodes of {} (seed {}, {} rollout threads, {cpus} CPUs, truth {:?}; load average {load_before} before, {load_after} after):",
+        args.scene, args.seed, args.threads, args.truth
     );
     eprintln!(
-        " batch  steps  iter   sim (s)  wall (s)  sim/wall   cpu (s)  sim/cpu   ticks  tick median  tick p99  goals"
+        " batch  steps  iter   sim (s)  wall (s)  sim/wall   cpu (s)  sim/cpu   ticks  tick median  tick p99  goals  min mesh (m)  collisions  truth exact"
     );
     for r in &rows {
         eprintln!(
-            "{:>6} {:>6} {:>5} {:>9.2} {:>9.2} {:>8.1}x {:>9.2} {:>7.1}x {:>7} {:>9.3} ms {:>6.3} ms  {}{}",
+            "{:>6} {:>6} {:>5} {:>9.2} {:>9.2} {:>8.1}x {:>9.2} {:>7.1}x {:>7} {:>9.3} ms {:>6.3} ms  {:>5}  {:>12.6}  {:>10}  {:>10.1}%{}",
             r.batch,
             r.steps,
             r.iterations,
@@ -159,6 +194,9 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
             r.tick_median_ms,
             r.tick_p99_ms,
             r.goals_reached,
+            r.min_clearance_m,
+            r.collisions,
+            100.0 * r.truth_exact,
             if r.success { "" } else { " (failed)" }
         );
     }
@@ -166,7 +204,7 @@ pub fn run(args: Args) -> anyhow::Result<u8> {
         println!(
             "{}",
             serde_json::json!({
-                "scene": args.scene, "seed": args.seed, "threads": args.threads, "cpus": cpus,
+                "scene": args.scene, "seed": args.seed, "threads": args.threads, "cpus": cpus, "truth": args.truth,
                 "load_before": load_before, "load_after": load_after, "runs": rows,
             })
         );

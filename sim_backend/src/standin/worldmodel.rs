@@ -14,6 +14,7 @@ use glam::{DQuat, DVec3};
 use super::arm::Joints;
 use super::model::{ArmModel, Clearance, Pose};
 use crate::world::truth::{FAR, Placed, TruthError, TruthModel, TruthReport};
+use crate::world::truth_advance::{TruthCounts, TruthSchedule, TruthTracker};
 use crate::world::{Iso, Scene, Shape};
 
 /// Gravity (m/s²).
@@ -56,6 +57,8 @@ pub struct TruthSample {
     pub part_names: Arc<[String]>,
     /// Names of the scene bodies, in `bodies` order.
     pub body_names: Arc<[String]>,
+    /// The truth's exact and reused evaluations so far ([`TruthSchedule`]).
+    pub counts: TruthCounts,
 }
 
 #[derive(Debug, Clone)]
@@ -82,6 +85,7 @@ struct SceneState {
 pub struct SceneModel {
     scene: Scene,
     truth: TruthModel,
+    tracker: TruthTracker,
     st: SceneState,
     last: Option<TruthSample>,
     part_names: Arc<[String]>,
@@ -89,7 +93,8 @@ pub struct SceneModel {
 }
 
 impl SceneModel {
-    /// Simulate `scene` (friction 0.3); its robot's official meshes are loaded for the truth.
+    /// Simulate `scene` (friction 0.3); its robot's official meshes are loaded for the truth, which is exact every
+    /// cycle ([`TruthSchedule::EveryCycle`]).
     pub fn new(scene: Scene) -> Result<Self, TruthError> {
         let truth = TruthModel::new(&scene)?;
         let poses = scene.obstacles.iter().map(|o| o.pose).collect();
@@ -118,11 +123,25 @@ impl SceneModel {
                 last_ns: None,
             },
             scene,
+            tracker: TruthTracker::new(&truth, TruthSchedule::EveryCycle),
             truth,
             last: None,
             part_names,
             body_names,
         })
+    }
+
+    /// The same on `schedule`: [`TruthSchedule::Conservative`] reports lower bounds where no contact and no
+    /// minimum over the run can depend on the exact distance (for a consumer that folds every sample from the
+    /// first, as the in-process episode does; urcem-sim's published truth stays exact every cycle).
+    pub fn with_truth_schedule(mut self, schedule: TruthSchedule) -> Self {
+        self.tracker = TruthTracker::new(&self.truth, schedule);
+        self
+    }
+
+    /// The truth's schedule and how many of its evaluations were exact.
+    pub fn truth_tracker(&self) -> &TruthTracker {
+        &self.tracker
     }
 
     /// The scene.
@@ -173,9 +192,11 @@ impl SceneModel {
         out
     }
 
-    fn sample(&self, placed: &Placed, now_ns: u64) -> TruthSample {
+    fn sample(&mut self, q: &Joints, placed: &Placed, now_ns: u64) -> TruthSample {
         let centres: Vec<DVec3> = self.st.balls.iter().map(|b| b.pos).collect();
-        let report = self.truth.evaluate(placed, &self.st.poses, &centres);
+        let report = self
+            .tracker
+            .evaluate(&self.truth, q, placed, &self.st.poses, &centres);
         let mut bodies: Vec<TrueBody> = self
             .st
             .poses
@@ -190,10 +211,8 @@ impl SceneModel {
                 clearance: report.per_obstacle.get(i).copied().unwrap_or(FAR),
             })
             .collect();
-        for (i, (b, spec)) in self.st.balls.iter().zip(&self.scene.pushables).enumerate() {
-            let clearance = (0..self.truth.parts().len())
-                .map(|k| self.truth.sphere_distance(placed, k, b.pos, spec.radius))
-                .fold(FAR, f64::min);
+        for (i, b) in self.st.balls.iter().enumerate() {
+            let clearance = report.per_pushable.get(i).copied().unwrap_or(FAR);
             bodies.push(TrueBody {
                 obstacle: false,
                 index: i,
@@ -208,6 +227,7 @@ impl SceneModel {
             bodies,
             part_names: self.part_names.clone(),
             body_names: self.body_names.clone(),
+            counts: self.tracker.counts(),
         }
     }
 }
@@ -319,7 +339,7 @@ impl ArmModel for SceneModel {
                 .collect()
         };
         self.st.advance(&self.scene, &contacts, now_ns);
-        let sample = self.sample(&placed, now_ns);
+        let sample = self.sample(q, &placed, now_ns);
         let parts = &sample.part_names;
         let obstacle = sample.report.obstacle.map(|n| Clearance {
             pair: format!(

@@ -5,6 +5,7 @@
 //! - [`mesh`]: STL meshes (the official collision meshes) and surface samples.
 //! - [`truth`]: the official meshes (hulls) and the tool shapes placed by FK, against the scene (parry3d): what
 //!   urcem-sim decides contact with.
+//! - [`truth_advance`]: the truth on a schedule: every cycle, or by conservative advancement.
 //! - [`geometry`]: scalar reference signed distances (capsule vs sphere, box, capsule, plane).
 //! - [`scene`]: typed, validated scene TOML ([`Scene::load`]).
 //! - [`optimizer`]: the planner's optimizer choice and the iCEM / MPPI parameters of a scene.
@@ -22,6 +23,7 @@ pub mod rollout;
 pub mod scene;
 pub mod tool;
 pub mod truth;
+pub mod truth_advance;
 
 use std::path::PathBuf;
 

@@ -72,6 +72,13 @@ pub struct Part {
     enclosing: (DVec3, DVec3, f64),
 }
 
+impl Part {
+    /// The part's bounding sphere in its body's frame: centre and radius, m.
+    pub(super) fn body_bound(&self) -> (DVec3, f64) {
+        (self.local.point(self.bound.0), self.bound.1)
+    }
+}
+
 impl std::fmt::Debug for Part {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Part")
@@ -110,6 +117,8 @@ pub struct TruthReport {
     pub per_obstacle: Vec<f64>,
     /// Nearest part–pushable pair (None: no pushables).
     pub pushable: Option<Nearest>,
+    /// Per pushable: its smallest signed distance to any part, m (capped at [`FAR`]).
+    pub per_pushable: Vec<f64>,
     /// Nearest pair of self-contact parts (None: no such pairs).
     pub self_contact: Option<Nearest>,
 }
@@ -302,6 +311,46 @@ fn signed(p1: &Pose, s1: &SharedShape, p2: &Pose, s2: &SharedShape) -> f64 {
     }
 }
 
+/// A pair's lower bound of its signed distance, m (or −∞), with the pair: (bound, part, other).
+pub(super) type PairBound = (f64, usize, usize);
+
+/// A positive distance between enclosing shapes bounds the enclosed shapes' from below (capped at [`FAR`], as the
+/// exact distances are); overlapping enclosures bound nothing (−∞).
+fn lower(d: f64) -> f64 {
+    if d > 0.0 {
+        d.min(FAR)
+    } else {
+        f64::NEG_INFINITY
+    }
+}
+
+/// The nearest of `cand` ((lower bound, pair)): pairs in the order of their bounds, exactly, until the next bound
+/// is no less than the nearest found. Returns it and every candidate with its bound replaced by its exact
+/// distance where that was computed.
+fn nearest_of(
+    mut cand: Vec<PairBound>,
+    exact: impl Fn(usize, usize) -> f64,
+) -> (Option<Nearest>, Vec<PairBound>) {
+    cand.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut best: Option<Nearest> = None;
+    for c in &mut cand {
+        let (lb, part, other) = *c;
+        if best.is_some_and(|b| lb >= b.distance) {
+            break;
+        }
+        let d = exact(part, other);
+        c.0 = d;
+        if best.is_none_or(|b| d < b.distance) {
+            best = Some(Nearest {
+                distance: d,
+                part,
+                other,
+            });
+        }
+    }
+    (best, cand)
+}
+
 impl TruthModel {
     /// The truth for `scene`: loads the robot's meshes (their hulls), the tool's shapes, the scene's obstacles
     /// and pushables.
@@ -366,23 +415,27 @@ impl TruthModel {
             for j in i + 1..n {
                 let (bi, bj) = (t.parts[i].body, t.parts[j].body);
                 if bi.abs_diff(bj) >= 2 {
-                    cand.push((i, j, 0usize));
+                    // (part, part, separated in some sample)
+                    cand.push((i, j, false));
                 }
             }
         }
+        // A pair is checked as soon as one sample separates it: the samples after that cannot change the verdict,
+        // so they are not computed.
         let mut rng = SplitMix(0x7e57_7e57_0000_0001);
         for _ in 0..STRUCTURAL_SAMPLES {
             let q = robot.random_q(&mut rng);
+            if cand.iter().all(|c| c.2) {
+                continue;
+            }
             let p = t.place(&q);
-            for c in &mut cand {
-                if t.part_distance(&p, c.0, c.1) < 0.0 {
-                    c.2 += 1;
-                }
+            for c in cand.iter_mut().filter(|c| !c.2) {
+                c.2 = t.part_distance(&p, c.0, c.1) >= 0.0;
             }
         }
         t.self_pairs = cand
             .into_iter()
-            .filter(|c| c.2 < STRUCTURAL_SAMPLES)
+            .filter(|c| c.2)
             .map(|c| (c.0, c.1))
             .collect();
         Ok(t)
@@ -497,87 +550,97 @@ impl TruthModel {
         obstacle_poses: &[Iso],
         pushables: &[DVec3],
     ) -> TruthReport {
-        // (lower bound, pair) sorted by the bound; overlapping enclosures bound nothing (-inf)
-        fn nearest_of(
-            mut cand: Vec<(f64, usize, usize)>,
-            exact: impl Fn(usize, usize) -> f64,
-        ) -> Option<Nearest> {
-            cand.sort_by(|a, b| a.0.total_cmp(&b.0));
-            let mut best: Option<Nearest> = None;
-            for (lb, part, other) in cand {
-                if best.is_some_and(|b| lb >= b.distance) {
-                    break;
-                }
-                let d = exact(part, other);
-                if best.is_none_or(|b| d < b.distance) {
-                    best = Some(Nearest {
-                        distance: d,
-                        part,
-                        other,
-                    });
-                }
-            }
-            best
-        }
-        let bound = |d: f64| {
-            if d > 0.0 {
-                d.min(FAR)
-            } else {
-                f64::NEG_INFINITY
-            }
-        };
-        let n = self.parts.len();
         let mut per_obstacle = vec![FAR; self.obstacles.len()];
         let mut obstacle: Option<Nearest> = None;
         for (k, pose_k) in obstacle_poses.iter().enumerate().take(self.obstacles.len()) {
-            let shape_k = self.obstacle_shapes[k];
-            let cand = (0..n)
-                .map(|i| {
-                    (
-                        bound(capsule_shape(&placed.enclosing[i], &shape_k, pose_k)),
-                        i,
-                        k,
-                    )
-                })
-                .collect();
-            let near = nearest_of(cand, |i, k| self.obstacle_distance(placed, i, k, pose_k));
-            if let Some(m) = near {
+            if let Some(m) = self.obstacle_group(placed, k, pose_k).0 {
                 per_obstacle[k] = m.distance;
                 if obstacle.is_none_or(|o| m.distance < o.distance) {
                     obstacle = Some(m);
                 }
             }
         }
-        let mut cand = Vec::new();
-        for (k, c) in pushables
-            .iter()
-            .enumerate()
-            .take(self.pushable_radius.len())
-        {
-            let r = self.pushable_radius[k];
-            cand.extend((0..n).map(|i| (bound(capsule_sphere(&placed.enclosing[i], *c, r)), i, k)));
+        let mut per_pushable = vec![FAR; pushables.len().min(self.pushable_radius.len())];
+        let mut pushable: Option<Nearest> = None;
+        for (k, c) in pushables.iter().enumerate().take(per_pushable.len()) {
+            if let Some(m) = self.pushable_group(placed, k, *c).0 {
+                per_pushable[k] = m.distance;
+                if pushable.is_none_or(|o| m.distance < o.distance) {
+                    pushable = Some(m);
+                }
+            }
         }
-        let pushable = nearest_of(cand, |i, k| {
-            self.sphere_distance(placed, i, pushables[k], self.pushable_radius[k])
-        });
+        TruthReport {
+            obstacle,
+            per_obstacle,
+            pushable,
+            per_pushable,
+            self_contact: self.self_group(placed).0,
+        }
+    }
+
+    /// Part–obstacle `k` pairs: the nearest, and every pair as (a lower bound of its signed distance, part, `k`):
+    /// its exact distance where computed, else its enclosing capsule's distance (which is no less than the
+    /// nearest's).
+    pub(super) fn obstacle_group(
+        &self,
+        placed: &Placed,
+        k: usize,
+        pose_k: &Iso,
+    ) -> (Option<Nearest>, Vec<PairBound>) {
+        let shape_k = self.obstacle_shapes[k];
+        let cand = (0..self.parts.len())
+            .map(|i| {
+                (
+                    lower(capsule_shape(&placed.enclosing[i], &shape_k, pose_k)),
+                    i,
+                    k,
+                )
+            })
+            .collect();
+        nearest_of(cand, |i, k| self.obstacle_distance(placed, i, k, pose_k))
+    }
+
+    /// Part–pushable `k` (a sphere centred at `c`) pairs, as [`TruthModel::obstacle_group`].
+    pub(super) fn pushable_group(
+        &self,
+        placed: &Placed,
+        k: usize,
+        c: DVec3,
+    ) -> (Option<Nearest>, Vec<PairBound>) {
+        let r = self.pushable_radius[k];
+        let cand = (0..self.parts.len())
+            .map(|i| (lower(capsule_sphere(&placed.enclosing[i], c, r)), i, k))
+            .collect();
+        nearest_of(cand, |i, k| {
+            self.sphere_distance(placed, i, c, self.pushable_radius[k])
+        })
+    }
+
+    /// The self-contact pairs, as [`TruthModel::obstacle_group`] (`other` is the second part).
+    pub(super) fn self_group(&self, placed: &Placed) -> (Option<Nearest>, Vec<PairBound>) {
         let cand = self
             .self_pairs
             .iter()
             .map(|&(i, j)| {
                 (
-                    bound(capsule_capsule(&placed.enclosing[i], &placed.enclosing[j])),
+                    lower(capsule_capsule(&placed.enclosing[i], &placed.enclosing[j])),
                     i,
                     j,
                 )
             })
             .collect();
-        let self_contact = nearest_of(cand, |i, j| self.part_distance(placed, i, j));
-        TruthReport {
-            obstacle,
-            per_obstacle,
-            pushable,
-            self_contact,
-        }
+        nearest_of(cand, |i, j| self.part_distance(placed, i, j))
+    }
+
+    /// Number of pushables the truth knows.
+    pub(super) fn pushable_count(&self) -> usize {
+        self.pushable_radius.len()
+    }
+
+    /// Number of obstacles the truth knows.
+    pub(super) fn obstacle_count(&self) -> usize {
+        self.obstacles.len()
     }
 
     /// [`TruthModel::evaluate`] without the broad phase: every pair through parry (for tests).
@@ -606,13 +669,11 @@ impl TruthModel {
             }
         }
         let mut pushable = None;
-        for (k, c) in pushables
-            .iter()
-            .enumerate()
-            .take(self.pushable_radius.len())
-        {
+        let mut per_pushable = vec![FAR; pushables.len().min(self.pushable_radius.len())];
+        for (k, c) in pushables.iter().enumerate().take(per_pushable.len()) {
             for i in 0..self.parts.len() {
                 let d = self.sphere_distance(placed, i, *c, self.pushable_radius[k]);
+                per_pushable[k] = per_pushable[k].min(d);
                 keep(&mut pushable, d, i, k);
             }
         }
@@ -624,6 +685,7 @@ impl TruthModel {
             obstacle,
             per_obstacle,
             pushable,
+            per_pushable,
             self_contact,
         }
     }
@@ -796,9 +858,15 @@ mod tests {
                 close(fast.self_contact, slow.self_contact),
                 "{fast:?} vs {slow:?}"
             );
-            for (a, b) in fast.per_obstacle.iter().zip(&slow.per_obstacle) {
+            for (a, b) in fast
+                .per_obstacle
+                .iter()
+                .zip(&slow.per_obstacle)
+                .chain(fast.per_pushable.iter().zip(&slow.per_pushable))
+            {
                 assert!((a - b).abs() < 1e-12, "{fast:?} vs {slow:?}");
             }
+            assert_eq!(fast.per_pushable.len(), 1);
         }
     }
 
