@@ -3,8 +3,8 @@
 //! at them, its goals and failure equal those of the truth evaluated exactly at every controller cycle, on every
 //! shipped scene (`config/scenes/*.toml` but the offline task, which is one open-loop plan).
 //!
-//! The suite runs every scene at seed 1 and push (the scene whose arm touches a body: negative distances) at
-//! seeds 2 and 3; every scene at seeds 1–5 (70 episodes, about 4 minutes on two loaded cores) is the ignored test
+//! The suite runs every scene at seed 1, push (the arm touches a body: negative distances) and moving_obstacle
+//! (scripted motion) at seeds 2 and 3; every scene at seeds 1–5 (70 episodes, about 4 minutes on two loaded cores) is the ignored test
 //! (`cargo nextest run -p episode --run-ignored ignored-only -E 'test(every_seed)'`).
 
 use std::path::{Path, PathBuf};
@@ -55,8 +55,14 @@ fn conservative_advancement_gives_every_cycle_truths_collisions_and_minimum_clea
  {
     let mut jobs: Vec<(PathBuf, u64)> = scenes().into_iter().map(|p| (p, 1)).collect();
     let push = repo().join("config/scenes/push.toml");
-    assert!(jobs.iter().any(|j| j.0 == push), "push is a shipped scene");
-    jobs.extend([(push.clone(), 2), (push, 3)]);
+    let moving = repo().join("config/scenes/moving_obstacle.toml");
+    assert!(jobs.iter().any(|j| j.0 == push) && jobs.iter().any(|j| j.0 == moving));
+    jobs.extend([
+        (push.clone(), 2),
+        (push, 3),
+        (moving.clone(), 2),
+        (moving, 3),
+    ]);
     compare(&jobs);
 }
 
