@@ -1,7 +1,10 @@
-//! The simulated UR controller: the arm, its I/O and registers, the program that runs on it (urcem's control program
-//! emulated from its register protocol, ur_rtde's control script (`ur_rtde`), the UR Client Library's
-//! `external_control` (`external_control`), or a one-line URScript command), the RTDE input watchdog, and
-//! after every 2 ms cycle a [`Snapshot`] of everything RTDE can report.
+//! The simulated UR controller: the arm, its I/O and registers, the program that runs on it, and after every 2 ms
+//! cycle a [`Snapshot`] of everything RTDE can report.
+//!
+//! The controller knows its program only through [`super::program::Program`]: the emulated programs (urcem's
+//! control program, ur_rtde's control script, the UR Client Library's `external_control`) are files of their own that
+//! implement it, and [`super::script`] picks which one an uploaded text is. The one-line URScript command (a motion
+//! the controller runs as its own short program) is the only program defined here.
 //!
 //! [`Controller::step`] is a pure tick: it advances simulated time by one cycle and never reads a clock or does I/O,
 //! so tests drive it directly.
@@ -16,12 +19,9 @@ use super::arm::{
     Arm, ArmConfig, DOF, Joints, MotionCommand, StopCause, robot_mode, runtime_state, safety_mode,
 };
 use super::clock::{CONTROLLER_PERIOD_NS, CONTROLLER_PERIOD_S};
-use super::external_control::{ExternalControlEmu, ExternalControlParams};
 use super::model::{ArmModel, Clearance, DhUr5e, Pose};
-use super::ur_rtde::{self, ProgramIo, RtdeControlEmu, RtdeControlParams};
-
-/// Number of int and double registers per direction (0..=47).
-pub(crate) const N_REGISTERS: usize = 48;
+use super::program::{Action, ArmIo, N_REGISTERS, Program, ProgramIo};
+pub use super::program::{ProgramKind, Registers};
 
 /// Which controller the stand-in pretends to be.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -65,125 +65,36 @@ impl Persona {
     }
 }
 
-/// Parameters of urcem's control program, read from the header line of an uploaded program.
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct ControlProgramParams {
-    /// Program name (from `def NAME():`).
-    pub name: String,
-    /// Program version (`URCEM_VERSION`), reported in output int register BASE+2.
-    pub version: i32,
-    /// Register base (0 or 24).
-    pub base: usize,
-    /// Input variable the RTDE watchdog watches (e.g. `input_int_register_25`).
-    pub watchdog_register: String,
-    /// Minimum update frequency of the watchdog register (Hz); 0 disables the controller watchdog.
-    pub watchdog_hz: f64,
-    /// `t` of each `speedj` (s): one follow cycle lasts this long.
-    pub speedj_t: f64,
-    /// Program cycles without a new watchdog value before the program stops following.
-    pub stale_cycles: u32,
-    /// Largest accepted |qd| (rad/s).
-    pub qd_max: f64,
-    /// Largest accepted acceleration (rad/s²).
-    pub a_max: f64,
-    /// Acceleration used when the register holds ≤ 0 (rad/s²).
-    pub a_default: f64,
-}
-
-/// Acknowledge codes the control program writes to output int register BASE+1.
+/// The acknowledge codes urcem's control program writes to output int register BASE+1: its protocol's
+/// [`drivers::urscript::ModeAck`] as register values (the program itself is `urcem_control.rs`).
 #[allow(missing_docs)]
 pub mod ack {
-    pub const STOPPED: i32 = 0;
-    pub const FOLLOWING: i32 = 1;
-    pub const STALE: i32 = 2;
-    pub const BAD_COMMAND: i32 = 3;
+    use drivers::urscript::ModeAck;
+    pub const STOPPED: i32 = ModeAck::Stopped as i32;
+    pub const FOLLOWING: i32 = ModeAck::Following as i32;
+    pub const STALE: i32 = ModeAck::Stale as i32;
+    pub const BAD_COMMAND: i32 = ModeAck::BadCommand as i32;
 }
 
+/// A one-line motion command, running as its own program until the arm is at rest again.
 #[derive(Debug, Clone)]
-struct ControlEmu {
-    p: ControlProgramParams,
-    heartbeat: i32,
-    last_counter: i32,
-    unchanged: u32,
-    /// Simulated time at which the program reads its registers next (ns).
-    next_cycle_ns: u64,
-    /// Blocked in stopj until the arm is at rest.
-    in_stopj: bool,
-    /// Deadline of the RTDE watchdog (ns): the watched register must be updated before it.
-    watchdog_deadline_ns: u64,
+struct OneLiner {
+    started_ns: u64,
 }
 
-#[derive(Debug, Clone)]
-enum Program {
-    Control(Box<ControlEmu>),
-    /// A one-line motion command running as its own program until the arm is at rest again.
-    OneLiner {
-        started_ns: u64,
-    },
-    /// ur_rtde's `rtde_control` script.
-    UrRtde(Box<RtdeControlEmu>),
-    /// The UR Client Library's `external_control` program.
-    ExternalControl(Box<ExternalControlEmu>),
-}
-
-/// Which kind of program is loaded.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ProgramKind {
-    /// urcem's control program.
-    Urcem,
-    /// A one-line URScript command.
-    OneLiner,
-    /// ur_rtde's control script.
-    UrRtde,
-    /// The UR Client Library's external control program.
-    ExternalControl,
-}
-
-/// Digital/analog I/O and the RTDE registers.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Registers {
-    /// input_int_register_0..47.
-    pub input_int: [i32; N_REGISTERS],
-    /// input_double_register_0..47.
-    pub input_double: [f64; N_REGISTERS],
-    /// input bit registers 0..63 (bit n = register n) and 64..127 (bit n-64 of `input_bits_high`).
-    pub input_bits_low: u64,
-    /// input_bit_register_64..127.
-    pub input_bits_high: u64,
-    /// output_int_register_0..47.
-    pub output_int: [i32; N_REGISTERS],
-    /// output_double_register_0..47.
-    pub output_double: [f64; N_REGISTERS],
-    /// output bit registers 0..63.
-    pub output_bits_low: u64,
-    /// output_bit_register_64..127.
-    pub output_bits_high: u64,
-    /// speed_slider_mask (bit 0 = use the fraction).
-    pub speed_slider_mask: u32,
-    /// speed_slider_fraction (0..1).
-    pub speed_slider_fraction: f64,
-    /// Standard + configurable digital outputs (bits 0–7 standard, 8–15 configurable, 16–17 tool).
-    pub digital_outputs: u64,
-    /// Standard analog outputs (A or V).
-    pub analog_outputs: [f64; 2],
-}
-
-impl Default for Registers {
-    fn default() -> Self {
-        Self {
-            input_int: [0; N_REGISTERS],
-            input_double: [0.0; N_REGISTERS],
-            input_bits_low: 0,
-            input_bits_high: 0,
-            output_int: [0; N_REGISTERS],
-            output_double: [0.0; N_REGISTERS],
-            output_bits_low: 0,
-            output_bits_high: 0,
-            speed_slider_mask: 0,
-            speed_slider_fraction: 1.0,
-            digital_outputs: 0,
-            analog_outputs: [0.0; 2],
-        }
+impl Program for OneLiner {
+    fn kind(&self) -> ProgramKind {
+        ProgramKind::OneLiner
+    }
+    fn cycle(&mut self, _io: &mut ProgramIo<'_>) -> Action {
+        Action::None
+    }
+    fn resume(&mut self, _now_ns: u64) -> bool {
+        false
+    }
+    fn ended(&self, arm: &Arm) -> bool {
+        arm.now_ns() > self.started_ns + 2 * CONTROLLER_PERIOD_NS + arm.config().command_delay_ns
+            && arm.at_rest()
     }
 }
 
@@ -251,7 +162,7 @@ pub struct Snapshot {
     /// Smallest clearance to the scene this cycle.
     pub clearance: Option<Clearance>,
     /// Mocap-tracked bodies of the scene this cycle (robot base frame).
-    pub bodies: Vec<super::worldmodel::TrackedBody>,
+    pub bodies: Vec<super::model::TrackedBody>,
     /// True joint positions (no encoder noise), rad.
     pub q_true: Joints,
     /// True joint velocities, rad/s.
@@ -261,7 +172,7 @@ pub struct Snapshot {
     /// The most recent protective stop: its cause and simulated time (ns).
     pub last_stop: Option<(StopCause, u64)>,
     /// The truth this cycle's contact decision was based on (scene models only).
-    pub truth: Option<super::worldmodel::TruthSample>,
+    pub truth: Option<super::model::TruthSample>,
     /// The gripper and the parts, when urcem-sim emulates a gripper.
     pub gripper: Option<super::gripper::GripperTruth>,
 }
@@ -313,7 +224,7 @@ pub struct Controller {
     /// Simulated time of the last RTDE update of each input int / double register (ns); `None` never.
     int_updated_ns: [Option<u64>; N_REGISTERS],
     double_updated_ns: [Option<u64>; N_REGISTERS],
-    program: Option<Program>,
+    program: Option<Box<dyn Program>>,
     program_name: Option<String>,
     /// Counts programs started, so a program's network peers can tell it was replaced.
     program_generation: u64,
@@ -412,29 +323,20 @@ impl Controller {
     }
     /// The kind of the loaded program (`None` when none is loaded).
     pub fn program_kind(&self) -> Option<ProgramKind> {
-        self.program.as_ref().map(|p| match p {
-            Program::Control(_) => ProgramKind::Urcem,
-            Program::OneLiner { .. } => ProgramKind::OneLiner,
-            Program::UrRtde(_) => ProgramKind::UrRtde,
-            Program::ExternalControl(_) => ProgramKind::ExternalControl,
-        })
+        self.program.as_ref().map(|p| p.kind())
     }
     /// Number of programs started so far; a program keeps its number while it is loaded.
     pub fn program_generation(&self) -> u64 {
         self.program_generation
     }
-    /// The running `external_control` program of generation `generation`, for its network link.
-    pub(crate) fn external_control_mut(
-        &mut self,
-        generation: u64,
-    ) -> Option<&mut ExternalControlEmu> {
+    /// The loaded program if it is a `P` of generation `generation`, for its network side (e.g. the sockets of
+    /// `external_control`): `None` once it was replaced.
+    pub(crate) fn program_mut<P: Program>(&mut self, generation: u64) -> Option<&mut P> {
         if generation != self.program_generation {
             return None;
         }
-        match &mut self.program {
-            Some(Program::ExternalControl(e)) => Some(e),
-            _ => None,
-        }
+        let program: &mut dyn Program = self.program.as_deref_mut()?;
+        (program as &mut dyn std::any::Any).downcast_mut::<P>()
     }
     /// The speed scaling in effect (speed slider; 0 in a protective stop).
     pub fn speed_scaling(&self) -> f64 {
@@ -500,79 +402,46 @@ impl Controller {
         &mut self.regs
     }
 
-    /// Start urcem's control program (replacing any running program). Refused (false) unless the arm is RUNNING
-    /// and NORMAL, as PolyScope refuses to run a program otherwise.
-    pub(crate) fn start_control_program(&mut self, p: ControlProgramParams) -> bool {
+    /// Start a program (replacing any running program): `start` builds it from the controller's state, at the time
+    /// it starts. Returns its generation (see [`Controller::program_generation`]), or `None` when refused: unless
+    /// the arm is RUNNING and NORMAL, as PolyScope refuses to run a program otherwise.
+    pub(crate) fn start_program<P: Program>(
+        &mut self,
+        name: &str,
+        start: impl FnOnce(&mut ProgramIo<'_>) -> P,
+    ) -> Option<u64> {
         if !self.arm.accepts_motion() {
-            warn!(program = %p.name, "program refused: robot not RUNNING/NORMAL");
-            return false;
+            warn!(program = %name, "program refused: robot not RUNNING/NORMAL");
+            return None;
         }
         self.stop_program("replaced by a new program");
         let now = self.now_ns();
-        let base = p.base;
-        self.regs.output_int[base + 2] = p.version;
-        self.regs.output_int[base + 1] = ack::STOPPED;
-        let wd_period = if p.watchdog_hz > 0.0 {
-            (1e9 / p.watchdog_hz) as u64
-        } else {
-            u64::MAX / 4
-        };
-        let emu = ControlEmu {
-            heartbeat: 0,
-            last_counter: self.regs.input_int[base + 1],
-            unchanged: 0,
-            next_cycle_ns: now + CONTROLLER_PERIOD_NS,
-            in_stopj: false,
-            watchdog_deadline_ns: now.saturating_add(wd_period),
-            p,
-        };
-        info!(program = %emu.p.name, version = emu.p.version, base, watchdog = %emu.p.watchdog_register,
-              watchdog_hz = emu.p.watchdog_hz, "control program started");
-        let name = emu.p.name.clone();
-        self.begin_program(name, Program::Control(Box::new(emu)));
-        true
+        let mut io = self.io(now);
+        let program = Box::new(start(&mut io));
+        self.begin_program(name.to_string(), program);
+        Some(self.program_generation)
     }
 
-    fn begin_program(&mut self, name: String, program: Program) {
+    /// What the program reads and touches at `now_ns`.
+    fn io(&mut self, now_ns: u64) -> ProgramIo<'_> {
+        let speed_scale = self.speed_scaling();
+        ProgramIo {
+            arm: ArmIo::new(&mut self.arm),
+            model: self.model.as_ref(),
+            regs: &mut self.regs,
+            int_updated_ns: &self.int_updated_ns,
+            double_updated_ns: &self.double_updated_ns,
+            now_ns,
+            speed_scale,
+        }
+    }
+
+    fn begin_program(&mut self, name: String, program: Box<dyn Program>) {
         self.push_event(Event::ProgramStarted(name.clone()));
         self.program_name = Some(name);
         self.program = Some(program);
         self.program_generation += 1;
         self.runtime = runtime_state::PLAYING;
-    }
-
-    /// Start ur_rtde's control script (replacing any running program). Refused (false) unless RUNNING/NORMAL.
-    pub(crate) fn start_ur_rtde_program(&mut self, p: RtdeControlParams) -> bool {
-        if !self.arm.accepts_motion() {
-            warn!(program = %p.name, "program refused: robot not RUNNING/NORMAL");
-            return false;
-        }
-        self.stop_program("replaced by a new program");
-        info!(program = %p.name, int_offset = p.int_offset, float_offset = p.float_offset,
-              "ur_rtde control script started");
-        let name = p.name.clone();
-        self.begin_program(name, Program::UrRtde(Box::new(RtdeControlEmu::new(p))));
-        true
-    }
-
-    /// Start the UR Client Library's `external_control` program (replacing any running program); returns its
-    /// generation for the network link, or `None` when refused (robot not RUNNING/NORMAL).
-    pub(crate) fn start_external_control(&mut self, p: ExternalControlParams) -> Option<u64> {
-        if !self.arm.accepts_motion() {
-            warn!(program = %p.name, "program refused: robot not RUNNING/NORMAL");
-            return None;
-        }
-        self.stop_program("replaced by a new program");
-        info!(program = %p.name, host = %p.host, reverse_port = p.reverse_port, trajectory_port = p.trajectory_port,
-              script_command_port = ?p.script_command_port, "external_control program started");
-        let name = p.name.clone();
-        let q = self.arm.q_target();
-        let now = self.now_ns();
-        self.begin_program(
-            name,
-            Program::ExternalControl(Box::new(ExternalControlEmu::new(p, q, now))),
-        );
-        Some(self.program_generation)
     }
 
     /// A program the stand-in cannot run was uploaded: the running program is replaced by it and it stops at once,
@@ -598,9 +467,9 @@ impl Controller {
         }
         self.stop_program("replaced by a one-line command");
         self.arm.command(cmd);
-        self.program = Some(Program::OneLiner {
+        self.program = Some(Box::new(OneLiner {
             started_ns: self.now_ns(),
-        });
+        }));
         self.program_name = Some("<one-line command>".into());
         self.runtime = runtime_state::PLAYING;
         true
@@ -613,12 +482,7 @@ impl Controller {
             info!(program = %name, reason, "program stopped");
             self.push_event(Event::ProgramStopped(name, reason));
             if self.arm.accepts_motion() {
-                let a = match &p {
-                    Program::Control(c) => c.p.a_max.min(self.arm.config().stop_decel),
-                    Program::OneLiner { .. } | Program::UrRtde(_) | Program::ExternalControl(_) => {
-                        self.arm.config().stop_decel
-                    }
-                };
+                let a = p.brake_deceleration(self.arm.config().stop_decel);
                 self.arm.command(MotionCommand::StopJ { a });
             }
         }
@@ -640,10 +504,8 @@ impl Controller {
 
     /// The emulated programs drop their moves when the arm is stopped under them (pause, protective stop).
     fn abort_program_motion(&mut self) {
-        match &mut self.program {
-            Some(Program::UrRtde(e)) => e.abort_motion(&mut self.regs),
-            Some(Program::ExternalControl(e)) => e.abort_motion(),
-            _ => {}
+        if let Some(p) = &mut self.program {
+            p.abort_motion(&mut self.regs);
         }
     }
 
@@ -653,25 +515,10 @@ impl Controller {
             return false;
         }
         match (&mut self.program, self.runtime) {
-            (Some(Program::Control(c)), runtime_state::PAUSED) => {
-                // Resuming restarts the watchdog window, as the controller re-arms it.
-                let now = self.arm.now_ns();
-                let wd = if c.p.watchdog_hz > 0.0 {
-                    (1e9 / c.p.watchdog_hz) as u64
-                } else {
-                    u64::MAX / 4
-                };
-                c.watchdog_deadline_ns = now.saturating_add(wd);
-                c.next_cycle_ns = now + CONTROLLER_PERIOD_NS;
-                self.runtime = runtime_state::PLAYING;
-                true
-            }
-            (Some(Program::UrRtde(_)), runtime_state::PAUSED) => {
-                self.runtime = runtime_state::PLAYING;
-                true
-            }
-            (Some(Program::ExternalControl(e)), runtime_state::PAUSED) => {
-                e.resume(self.arm.now_ns());
+            (Some(p), runtime_state::PAUSED) => {
+                if !p.resume(self.arm.now_ns()) {
+                    return false;
+                }
                 self.runtime = runtime_state::PLAYING;
                 true
             }
@@ -719,10 +566,8 @@ impl Controller {
         {
             self.on_protective_stop(cause);
         }
-        if let Some(Program::OneLiner { started_ns }) = self.program
-            && self.arm.now_ns()
-                > started_ns + 2 * CONTROLLER_PERIOD_NS + self.arm.config().command_delay_ns
-            && self.arm.at_rest()
+        if let Some(p) = &self.program
+            && p.ended(&self.arm)
         {
             self.program = None;
             self.runtime = runtime_state::STOPPED;
@@ -758,27 +603,14 @@ impl Controller {
         if self.runtime != runtime_state::PLAYING {
             return;
         }
-        if matches!(self.program, Some(Program::Control(_))) {
-            self.run_urcem_program(now);
+        let Some(mut program) = self.program.take() else {
             return;
-        }
-        let speed_scale = self.speed_scaling();
-        let mut io = ProgramIo {
-            arm: &mut self.arm,
-            model: self.model.as_ref(),
-            regs: &mut self.regs,
-            int_updated_ns: &self.int_updated_ns,
-            now_ns: now,
-            speed_scale,
         };
-        let action = match &mut self.program {
-            Some(Program::UrRtde(emu)) => emu.cycle(&mut io),
-            Some(Program::ExternalControl(emu)) => emu.cycle(&mut io),
-            _ => return,
-        };
+        let action = program.cycle(&mut self.io(now));
+        self.program = Some(program);
         match action {
-            ur_rtde::Action::None => {}
-            ur_rtde::Action::ProtectiveStop => {
+            Action::None => {}
+            Action::ProtectiveStop => {
                 let cause = StopCause::Program {
                     program: self.program_name.clone().unwrap_or_default(),
                 };
@@ -786,110 +618,17 @@ impl Controller {
                     self.on_protective_stop(cause);
                 }
             }
-            ur_rtde::Action::Finished(reason) => self.stop_program(reason),
-            ur_rtde::Action::Failed(msg) => {
+            Action::Finished(reason) => self.stop_program(reason),
+            Action::Failed(msg) => {
                 let name = self.program_name.clone().unwrap_or_default();
                 warn!(program = %name, error = %msg, "runtime error: program stopped");
                 self.push_event(Event::RuntimeError(name, msg));
                 self.stop_program("runtime error");
             }
-        }
-    }
-
-    fn run_urcem_program(&mut self, now: u64) {
-        let Some(Program::Control(emu)) = &mut self.program else {
-            return;
-        };
-        let p = &emu.p;
-        let base = p.base;
-        // Controller-side RTDE watchdog (rtde_set_watchdog(..., "stop")).
-        let watched = watched_register(&p.watchdog_register);
-        if p.watchdog_hz > 0.0 {
-            let last = match watched {
-                Some(WatchedRegister::Int(n)) => self.int_updated_ns.get(n).copied().flatten(),
-                Some(WatchedRegister::Double(n)) => {
-                    self.double_updated_ns.get(n).copied().flatten()
-                }
-                None => None,
-            };
-            let period = (1e9 / p.watchdog_hz) as u64;
-            if let Some(t) = last {
-                emu.watchdog_deadline_ns = emu.watchdog_deadline_ns.max(t.saturating_add(period));
-            }
-            if now > emu.watchdog_deadline_ns {
-                let register = p.watchdog_register.clone();
-                warn!(%register, min_hz = p.watchdog_hz, "RTDE input watchdog: register not updated in time, stopping program");
+            Action::WatchdogStop { register } => {
                 self.push_event(Event::WatchdogStop { register });
                 self.stop_program("RTDE input watchdog");
-                return;
             }
-        }
-        if emu.in_stopj {
-            if !self.arm.at_rest() {
-                return;
-            }
-            emu.in_stopj = false;
-            // sync() after stopj: one more cycle.
-            emu.next_cycle_ns = now + CONTROLLER_PERIOD_NS;
-            return;
-        }
-        if now < emu.next_cycle_ns {
-            return;
-        }
-        let r = &self.regs;
-        let mode = r.input_int[base];
-        let counter = r.input_int[base + 1];
-        let mut a = r.input_double[base + 6];
-        if a <= 0.0 {
-            a = p.a_default;
-        }
-        let mut qd = [0.0; DOF];
-        qd.copy_from_slice(&r.input_double[base..base + DOF]);
-        if counter == emu.last_counter {
-            emu.unchanged = emu.unchanged.saturating_add(1);
-        } else {
-            emu.unchanged = 0;
-            emu.last_counter = counter;
-        }
-        let mut ackv = ack::STOPPED;
-        if mode == 1 {
-            ackv = ack::FOLLOWING;
-            if emu.unchanged >= p.stale_cycles {
-                ackv = ack::STALE;
-            }
-            if a > p.a_max
-                || qd.iter().any(|v| v.abs() > p.qd_max || !v.is_finite())
-                || !a.is_finite()
-            {
-                ackv = ack::BAD_COMMAND;
-            }
-        } else if mode != 0 {
-            ackv = ack::BAD_COMMAND;
-        }
-        emu.heartbeat = if emu.heartbeat >= 2_147_483_646 {
-            0
-        } else {
-            emu.heartbeat + 1
-        };
-        self.regs.output_int[base] = emu.heartbeat;
-        self.regs.output_int[base + 1] = ackv;
-        self.regs.output_int[base + 3] = counter;
-        if ackv == ack::FOLLOWING {
-            self.arm.command(MotionCommand::SpeedJ {
-                qd,
-                a,
-                t: p.speedj_t,
-            });
-            let cycles = ((p.speedj_t / CONTROLLER_PERIOD_S) - 1e-9).ceil().max(1.0) as u64;
-            emu.next_cycle_ns = now + cycles * CONTROLLER_PERIOD_NS;
-        } else {
-            let a = if a.is_finite() {
-                a.min(p.a_max)
-            } else {
-                p.a_max
-            };
-            self.arm.command(MotionCommand::StopJ { a });
-            emu.in_stopj = true;
         }
     }
 
@@ -995,40 +734,9 @@ impl Controller {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum WatchedRegister {
-    Int(usize),
-    Double(usize),
-}
-
-fn watched_register(name: &str) -> Option<WatchedRegister> {
-    if let Some(n) = name.strip_prefix("input_int_register_") {
-        return n.parse().ok().map(WatchedRegister::Int);
-    }
-    if let Some(n) = name.strip_prefix("input_double_register_") {
-        return n.parse().ok().map(WatchedRegister::Double);
-    }
-    None
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn params(base: usize) -> ControlProgramParams {
-        ControlProgramParams {
-            name: "urcem_control".into(),
-            version: 1,
-            base,
-            watchdog_register: format!("input_int_register_{}", base + 1),
-            watchdog_hz: 10.0,
-            speedj_t: 0.008,
-            stale_cycles: 3,
-            qd_max: 3.0,
-            a_max: 10.0,
-            a_default: 2.0,
-        }
-    }
 
     fn running() -> Controller {
         let cfg = ControllerConfig {
@@ -1061,111 +769,6 @@ mod tests {
         c.reject_program("again", "junk");
         assert_eq!(c.take_events().len(), 1, "one rejection, nothing dropped");
         assert_eq!(c.events_dropped(), dropped);
-    }
-
-    #[test]
-    fn control_program_follows_registers_and_acks() {
-        let mut c = running();
-        assert!(c.start_control_program(params(24)));
-        assert_eq!(c.runtime_state(), runtime_state::PLAYING);
-        assert_eq!(c.registers().output_int[26], 1, "version in BASE+2");
-        for k in 0..6 {
-            c.set_input_double(24 + k, 0.1);
-        }
-        c.set_input_double(30, 5.0);
-        c.set_input_int(24, 1);
-        let mut counter = 0;
-        for i in 0..100 {
-            if i % 4 == 0 {
-                counter += 1;
-                c.set_input_int(25, counter);
-            }
-            c.step();
-        }
-        assert_eq!(c.registers().output_int[25], ack::FOLLOWING);
-        assert!((c.arm().qd_target()[0] - 0.1).abs() < 1e-9);
-        assert!(
-            c.registers().output_int[24] > 20,
-            "heartbeat counts program cycles"
-        );
-        // Mode 0: stop.
-        c.set_input_int(24, 0);
-        for _ in 0..100 {
-            counter += 1;
-            c.set_input_int(25, counter);
-            c.step();
-        }
-        assert!(c.arm().at_rest());
-        assert_eq!(c.registers().output_int[25], ack::STOPPED);
-    }
-
-    #[test]
-    fn stale_counter_stops_following_and_watchdog_stops_program() {
-        let mut c = running();
-        c.start_control_program(params(0));
-        for k in 0..6 {
-            c.set_input_double(k, 0.2);
-        }
-        c.set_input_int(0, 1);
-        for i in 0..20 {
-            c.set_input_int(1, i);
-            c.step();
-        }
-        assert_eq!(c.registers().output_int[1], ack::FOLLOWING);
-        // The servo dies: register no longer updated.
-        for _ in 0..20 {
-            c.step();
-        }
-        assert_eq!(c.registers().output_int[1], ack::STALE);
-        let mut stopped = false;
-        for _ in 0..60 {
-            c.step();
-            stopped |= c
-                .take_events()
-                .iter()
-                .any(|e| matches!(e, Event::WatchdogStop { .. }));
-        }
-        assert!(
-            stopped,
-            "10 Hz watchdog trips within 100 ms without updates"
-        );
-        assert_eq!(c.runtime_state(), runtime_state::STOPPED);
-        for _ in 0..200 {
-            c.step();
-        }
-        assert!(c.arm().at_rest());
-    }
-
-    #[test]
-    fn bad_command_is_refused_not_clamped() {
-        let mut c = running();
-        c.start_control_program(params(0));
-        c.set_input_double(0, 5.0); // over qd_max 3.0
-        c.set_input_int(0, 1);
-        for i in 0..20 {
-            c.set_input_int(1, i);
-            c.step();
-        }
-        assert_eq!(c.registers().output_int[1], ack::BAD_COMMAND);
-        assert!(c.arm().at_rest());
-    }
-
-    #[test]
-    fn program_refused_when_not_running_and_one_liner_runs() {
-        let mut c = Controller::new(ControllerConfig::default());
-        assert!(!c.start_control_program(params(0)));
-        let mut c = running();
-        assert!(c.one_liner(MotionCommand::SpeedJ {
-            qd: [0.1; DOF],
-            a: 1.0,
-            t: 0.2
-        }));
-        assert_eq!(c.runtime_state(), runtime_state::PLAYING);
-        for _ in 0..300 {
-            c.step();
-        }
-        assert_eq!(c.runtime_state(), runtime_state::STOPPED);
-        assert!(c.arm().q_true()[0] > 1.5 + 0.01);
     }
 
     #[test]

@@ -43,8 +43,8 @@ use super::motion::{
     JointMove, LinearMove, ServoFilter, SplineMove, inverse_kinematics, joint_velocity_for_twist,
     pose_from_ur,
 };
+use super::program::{Action, Program, ProgramIo, ProgramKind, Registers};
 use super::sim::Shared;
-use super::ur_rtde::{Action, ProgramIo};
 
 /// Control modes on the reverse socket (last field).
 #[allow(missing_docs)]
@@ -379,27 +379,6 @@ impl ExternalControlEmu {
     /// Values to send on the script command socket.
     pub fn take_command_results(&mut self) -> Vec<i32> {
         self.command_out.drain(..).collect()
-    }
-
-    /// The arm was stopped under the program (pause, protective stop): its motions are abandoned; a trajectory in
-    /// progress ends CANCELED.
-    pub fn abort_motion(&mut self) {
-        if self.trajectory.take().is_some() {
-            self.trajectory_out.push_back(trajectory::CANCELED);
-        }
-        self.joining = None;
-        self.servo_state = SERVO_UNINITIALIZED;
-        if matches!(
-            self.control_mode,
-            mode::SERVOJ | mode::SPEEDJ | mode::SPEEDL | mode::POSE | mode::FORWARD
-        ) {
-            self.control_mode = mode::IDLE;
-        }
-    }
-
-    /// `play` after a pause: the keepalive window starts again.
-    pub fn resume(&mut self, now_ns: u64) {
-        self.last_read_ns = now_ns;
     }
 
     fn log_once(&mut self, key: i32, what: &str) {
@@ -761,8 +740,43 @@ impl ExternalControlEmu {
         }
     }
 
-    /// One controller cycle of the program.
-    pub fn cycle(&mut self, io: &mut ProgramIo<'_>) -> Action {
+    /// The program started (see [`super::controller::Controller`]'s `start_program`): its servo holds the arm's
+    /// target.
+    pub(crate) fn start(p: ExternalControlParams, io: &mut ProgramIo<'_>) -> Self {
+        info!(program = %p.name, host = %p.host, reverse_port = p.reverse_port, trajectory_port = p.trajectory_port,
+              script_command_port = ?p.script_command_port, "external_control program started");
+        Self::new(p, io.arm.q_target(), io.now_ns)
+    }
+}
+
+impl Program for ExternalControlEmu {
+    fn kind(&self) -> ProgramKind {
+        ProgramKind::ExternalControl
+    }
+
+    /// The arm was stopped under the program (pause, protective stop): its motions are abandoned; a trajectory in
+    /// progress ends CANCELED.
+    fn abort_motion(&mut self, _regs: &mut Registers) {
+        if self.trajectory.take().is_some() {
+            self.trajectory_out.push_back(trajectory::CANCELED);
+        }
+        self.joining = None;
+        self.servo_state = SERVO_UNINITIALIZED;
+        if matches!(
+            self.control_mode,
+            mode::SERVOJ | mode::SPEEDJ | mode::SPEEDL | mode::POSE | mode::FORWARD
+        ) {
+            self.control_mode = mode::IDLE;
+        }
+    }
+
+    /// `play` after a pause: the keepalive window starts again.
+    fn resume(&mut self, now_ns: u64) -> bool {
+        self.last_read_ns = now_ns;
+        true
+    }
+
+    fn cycle(&mut self, io: &mut ProgramIo<'_>) -> Action {
         match &self.link {
             Link::Connecting => return Action::None,
             Link::Failed(m) => return Action::Failed(m.clone()),
@@ -892,7 +906,11 @@ fn connect_with_retry(addr: SocketAddr, shared: &Shared) -> std::io::Result<TcpS
 
 /// True while program `generation` is the loaded external_control program.
 fn alive(shared: &Shared, generation: u64) -> bool {
-    !shared.is_shutdown() && shared.ctrl().external_control_mut(generation).is_some()
+    !shared.is_shutdown()
+        && shared
+            .ctrl()
+            .program_mut::<ExternalControlEmu>(generation)
+            .is_some()
 }
 
 /// Read whole messages of `n` big-endian int32 from `stream` until the program ends or the peer closes; hand each
@@ -967,7 +985,7 @@ pub fn spawn_link(
         .spawn(move || {
             let fail = |msg: String| {
                 warn!(program = %p.name, error = %msg, "external_control: cannot connect to the PC");
-                if let Some(e) = shared.ctrl().external_control_mut(generation) {
+                if let Some(e) = shared.ctrl().program_mut::<ExternalControlEmu>(generation) {
                     e.link_failed(msg);
                 }
             };
@@ -997,7 +1015,7 @@ pub fn spawn_link(
                     }
                 }
             }
-            match shared.ctrl().external_control_mut(generation) {
+            match shared.ctrl().program_mut::<ExternalControlEmu>(generation) {
                 Some(e) => e.link_connected(),
                 None => return,
             }
@@ -1014,14 +1032,14 @@ pub fn spawn_link(
                         generation,
                         Duration::from_millis(1),
                         |sh, m| {
-                            if let Some(e) = sh.ctrl().external_control_mut(generation) {
+                            if let Some(e) = sh.ctrl().program_mut::<ExternalControlEmu>(generation) {
                                 e.push_point(m);
                             }
                         },
                         |sh, s| {
                             let out = sh
                                 .ctrl()
-                                .external_control_mut(generation)
+                                .program_mut::<ExternalControlEmu>(generation)
                                 .map(|e| e.take_trajectory_results())
                                 .unwrap_or_default();
                             write_ints(s, &out)
@@ -1038,14 +1056,14 @@ pub fn spawn_link(
                         generation,
                         Duration::from_millis(5),
                         |sh, m| {
-                            if let Some(e) = sh.ctrl().external_control_mut(generation) {
+                            if let Some(e) = sh.ctrl().program_mut::<ExternalControlEmu>(generation) {
                                 e.push_command(m);
                             }
                         },
                         |sh, s| {
                             let out = sh
                                 .ctrl()
-                                .external_control_mut(generation)
+                                .program_mut::<ExternalControlEmu>(generation)
                                 .map(|e| e.take_command_results())
                                 .unwrap_or_default();
                             write_ints(s, &out)
@@ -1061,13 +1079,13 @@ pub fn spawn_link(
                 |sh, m| {
                     let mut c = sh.ctrl();
                     let now = c.now_ns();
-                    if let Some(e) = c.external_control_mut(generation) {
+                    if let Some(e) = c.program_mut::<ExternalControlEmu>(generation) {
                         e.push_reverse(now, m);
                     }
                 },
                 |_, _| Ok(()),
             );
-            if closed && let Some(e) = shared.ctrl().external_control_mut(generation) {
+            if closed && let Some(e) = shared.ctrl().program_mut::<ExternalControlEmu>(generation) {
                 e.reverse_closed();
             }
             for t in threads {
@@ -1136,11 +1154,12 @@ mod tests {
                 ..Default::default()
             });
             let p = recognise("externalControl", &program("127.0.0.1", [50001, 50003, 50004])).unwrap().unwrap();
-            let generation = c.start_external_control(p).unwrap();
-            c.external_control_mut(generation).unwrap().link_connected();
+            let name = p.name.clone();
+            let generation = c.start_program(&name, |io| ExternalControlEmu::start(p, io)).unwrap();
+            c.program_mut::<ExternalControlEmu>(generation).unwrap().link_connected();
             for (i, (kind, v)) in msgs.iter().enumerate() {
                 let now = c.now_ns();
-                if let Some(e) = c.external_control_mut(generation) {
+                if let Some(e) = c.program_mut::<ExternalControlEmu>(generation) {
                     match kind {
                         0 => {
                             let mut m = [0i32; REVERSE_FIELDS];

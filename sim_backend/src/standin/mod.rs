@@ -15,6 +15,7 @@ pub mod gripper;
 pub mod mocap;
 pub mod model;
 pub(crate) mod motion;
+pub mod program;
 pub mod rng;
 pub(crate) mod rtde_server;
 /// The limits of the RTDE server: package size, recipes, the rate and length of its log lines about clients.
@@ -28,4 +29,5 @@ pub mod server;
 pub mod sim;
 pub mod truthpub;
 pub(crate) mod ur_rtde;
+pub(crate) mod urcem_control;
 pub mod worldmodel;

@@ -1,11 +1,15 @@
 //! What the simulated controller needs to know about the arm's geometry: TCP pose, elbow position and clearance to
-//! the scene. [`ArmModel`] is implemented by the world model's kinematics (see [`super::worldmodel`]); [`DhUr5e`]
-//! is a dependency-free UR5e forward kinematics from the published DH parameters, used when no scene is given and to
-//! cross-check the URDF.
+//! the scene, and what the scene's truth reports. [`ArmModel`] is implemented by the scene model's kinematics
+//! (`worldmodel.rs`, which depends on this file); [`DhUr5e`] is a dependency-free UR5e forward kinematics from the
+//! published DH parameters, used when no scene is given and to cross-check the URDF.
+
+use std::sync::Arc;
 
 use glam::{DQuat, DVec3};
 
 use super::arm::Joints;
+use crate::world::Iso;
+use crate::world::truth::TruthReport;
 
 /// A pose in the robot base frame: position (m) and unit quaternion.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -35,6 +39,45 @@ pub struct Clearance {
     pub distance: f64,
 }
 
+/// A rigid body the simulated mocap system tracks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackedBody {
+    /// Mocap rigid body name.
+    pub name: String,
+    /// Pose in the robot base frame.
+    pub pose: Pose,
+}
+
+/// One scene body as it really is at a step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrueBody {
+    /// An obstacle (true) or a pushable (false).
+    pub obstacle: bool,
+    /// Index among the scene's obstacles (or pushables).
+    pub index: usize,
+    /// Pose in the robot base frame.
+    pub pose: Iso,
+    /// Velocity, m/s.
+    pub vel: DVec3,
+    /// Smallest signed distance of the robot's true geometry to it, m (≤ 1 m).
+    pub clearance: f64,
+}
+
+/// The truth at one controller step: what the step's contact decision was based on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TruthSample {
+    /// Simulated time, ns.
+    pub time_ns: u64,
+    /// The truth's evaluation.
+    pub report: TruthReport,
+    /// Every scene body: obstacles, then pushables, in scene order.
+    pub bodies: Vec<TrueBody>,
+    /// Names of the truth's robot parts (index = `report`'s part indices).
+    pub part_names: Arc<[String]>,
+    /// Names of the scene bodies, in `bodies` order.
+    pub body_names: Arc<[String]>,
+}
+
 /// Geometry of the simulated arm in its scene.
 pub trait ArmModel: Send {
     /// TCP pose in the base frame at joint positions `q` (rad).
@@ -45,11 +88,11 @@ pub trait ArmModel: Send {
     /// when nothing is within reach (no scene).
     fn clearance(&mut self, q: &Joints, now_ns: u64) -> Option<Clearance>;
     /// Bodies the simulated mocap system tracks, at the time of the last `clearance` call.
-    fn tracked_bodies(&self) -> Vec<super::worldmodel::TrackedBody> {
+    fn tracked_bodies(&self) -> Vec<TrackedBody> {
         Vec::new()
     }
     /// The truth behind the last `clearance` call (true geometry, every scene body), if the model has one.
-    fn truth(&self) -> Option<super::worldmodel::TruthSample> {
+    fn truth(&self) -> Option<TruthSample> {
         None
     }
 }

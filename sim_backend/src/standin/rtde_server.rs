@@ -23,7 +23,8 @@ use drivers::rtde::wire::{
 };
 use tracing::{debug, info, warn};
 
-use super::controller::{Controller, N_REGISTERS, Persona, Snapshot};
+use super::controller::{Controller, Persona, Snapshot};
+use super::program::N_REGISTERS;
 use super::sim::Shared;
 
 /// Largest package a client may send (bytes). A name list of every known variable is ~6 kB.

@@ -14,14 +14,14 @@ use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::Arc;
 use std::time::Duration;
 
-use drivers::urscript;
 use tracing::{info, warn};
 
 use super::arm::{DOF, MotionCommand};
-use super::controller::{ControlProgramParams, Controller};
-use super::external_control::{self, ExternalControlParams};
+use super::controller::Controller;
+use super::external_control::{self, ExternalControlEmu, ExternalControlParams};
 use super::sim::Shared;
-use super::ur_rtde;
+use super::ur_rtde::{self, RtdeControlEmu, RtdeControlParams};
+use super::urcem_control::{self, ControlProgramParams, UrcemControl};
 
 /// Longest script accepted (bytes); more closes the connection.
 pub(crate) const MAX_SCRIPT: usize = 1 << 20;
@@ -88,6 +88,58 @@ pub(crate) fn parse_motion(line: &str) -> Option<MotionCommand> {
     None
 }
 
+/// An uploaded program that urcem-sim runs, with what its text says.
+#[derive(Debug, Clone, PartialEq)]
+enum Recognised {
+    UrRtde(RtdeControlParams),
+    ExternalControl(ExternalControlParams),
+    Urcem(ControlProgramParams),
+}
+
+/// A program's recogniser: `None` when the text is not that program, else its parameters or why they cannot be read.
+type Recogniser = fn(&str, &str) -> Option<Result<Recognised, String>>;
+
+/// The registry of the programs urcem-sim runs, tried in this order on every uploaded `def` program (ur_rtde's and
+/// external_control's by their content, urcem's by its header line). A new emulated program is a file implementing
+/// [`super::program::Program`] with a `recognise` function, and its line here and in [`Recognised::start`].
+const PROGRAMS: [Recogniser; 3] = [
+    |name, text| ur_rtde::recognise(name, text).map(|r| r.map(Recognised::UrRtde)),
+    |name, text| {
+        external_control::recognise(name, text).map(|r| r.map(Recognised::ExternalControl))
+    },
+    |name, text| urcem_control::recognise(name, text).map(|r| r.map(Recognised::Urcem)),
+];
+
+/// Which program of [`PROGRAMS`] the text of program `name` is (`None`: none of them).
+fn recognise(name: &str, text: &str) -> Option<Result<Recognised, String>> {
+    PROGRAMS.iter().find_map(|r| r(name, text))
+}
+
+impl Recognised {
+    /// Start the program on the controller (replacing the running one), unless the controller refuses it.
+    fn start(self, ctrl: &mut Controller, name: &str) -> ScriptOutcome {
+        let refused =
+            || ScriptOutcome::Refused(format!("program {name}: robot not RUNNING/NORMAL"));
+        match self {
+            Recognised::UrRtde(p) => ctrl
+                .start_program(name, |io| RtdeControlEmu::start(p, io))
+                .map_or_else(refused, |_| ScriptOutcome::UrRtdeStarted(name.to_string())),
+            Recognised::ExternalControl(p) => {
+                let params = p.clone();
+                ctrl.start_program(name, |io| ExternalControlEmu::start(p, io))
+                    .map_or_else(refused, |generation| {
+                        ScriptOutcome::ExternalControlStarted(generation, params)
+                    })
+            }
+            Recognised::Urcem(p) => ctrl
+                .start_program(name, |io| UrcemControl::start(p, io))
+                .map_or_else(refused, |_| {
+                    ScriptOutcome::ControlProgramStarted(name.to_string())
+                }),
+        }
+    }
+}
+
 /// Run one complete unit of URScript (a program or a single line) on the controller.
 pub fn run_script(ctrl: &mut Controller, text: &str) -> ScriptOutcome {
     let first = text
@@ -108,56 +160,14 @@ pub fn run_script(ctrl: &mut Controller, text: &str) -> ScriptOutcome {
                 "secondary program not simulated by urcem-sim: first line {first:?}"
             ));
         }
-        if let Some(r) = ur_rtde::recognise(&name, text) {
-            return match r {
-                Ok(p) => {
-                    if ctrl.start_ur_rtde_program(p) {
-                        ScriptOutcome::UrRtdeStarted(name)
-                    } else {
-                        ScriptOutcome::Refused(format!("program {name}: robot not RUNNING/NORMAL"))
-                    }
-                }
-                Err(e) => ScriptOutcome::Refused(format!("program {name}: {e}")),
-            };
-        }
-        if let Some(r) = external_control::recognise(&name, text) {
-            return match r {
-                Ok(p) => match ctrl.start_external_control(p.clone()) {
-                    Some(generation) => ScriptOutcome::ExternalControlStarted(generation, p),
-                    None => {
-                        ScriptOutcome::Refused(format!("program {name}: robot not RUNNING/NORMAL"))
-                    }
-                },
-                Err(e) => ScriptOutcome::Refused(format!("program {name}: {e}")),
-            };
-        }
-        return match urscript::parse_header(text) {
-            Ok(Some(h)) => {
-                let regs = h.config.registers();
-                let p = ControlProgramParams {
-                    name: name.clone(),
-                    version: h.version,
-                    base: h.config.base.offset() as usize,
-                    watchdog_register: regs.watchdog_name(),
-                    watchdog_hz: h.config.watchdog_min_hz,
-                    speedj_t: h.config.speedj_t_s,
-                    stale_cycles: h.config.stale_cycles,
-                    qd_max: h.config.qd_max,
-                    a_max: h.config.a_max,
-                    a_default: h.config.a_default,
-                };
-                if ctrl.start_control_program(p) {
-                    ScriptOutcome::ControlProgramStarted(name)
-                } else {
-                    ScriptOutcome::Refused(format!("program {name}: robot not RUNNING/NORMAL"))
-                }
-            }
-            Ok(None) => {
+        return match recognise(&name, text) {
+            Some(Ok(program)) => program.start(ctrl, &name),
+            Some(Err(e)) => ScriptOutcome::Refused(format!("program {name}: {e}")),
+            None => {
                 let line: String = first.chars().take(120).collect();
                 ctrl.reject_program(&name, &line);
                 ScriptOutcome::Rejected(name, line)
             }
-            Err(e) => ScriptOutcome::Refused(format!("program {name}: {e}")),
         };
     }
     if first == "stop program" {
@@ -335,6 +345,7 @@ mod tests {
     use super::*;
     use crate::standin::arm::{ArmConfig, runtime_state};
     use crate::standin::controller::ControllerConfig;
+    use drivers::urscript;
 
     #[test]
     fn parses_motion_lines() {

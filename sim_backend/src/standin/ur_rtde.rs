@@ -21,14 +21,14 @@
 
 use tracing::{info, warn};
 
-use super::arm::{Arm, DOF, Joints, MotionCommand};
+use super::arm::{DOF, Joints, MotionCommand};
 use super::clock::CONTROLLER_PERIOD_NS;
-use super::controller::{N_REGISTERS, Registers};
-use super::model::{ArmModel, Pose};
+use super::model::Pose;
 use super::motion::{
     self, JointMove, LinearMove, MoveError, ServoFilter, inverse_kinematics, pose_from_ur,
     stopl_joint_deceleration,
 };
+use super::program::{Action, Program, ProgramIo, ProgramKind, Registers};
 
 /// What identifies ur_rtde's control script: its main-loop helpers, present in every version since 1.2.
 const SIGNATURE: [&str; 3] = [
@@ -252,36 +252,6 @@ pub fn recognise(name: &str, text: &str) -> Option<Result<RtdeControlParams, Str
     }))
 }
 
-/// What one cycle asks of the controller.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Action {
-    /// Nothing beyond what the program did to the arm and registers.
-    None,
-    /// The program called `protective_stop()`.
-    ProtectiveStop,
-    /// The program ended (normally, e.g. the client's stop-script command).
-    Finished(&'static str),
-    /// A runtime error stopped the program.
-    Failed(String),
-}
-
-/// Everything a program may touch in one cycle.
-#[allow(missing_debug_implementations)]
-pub struct ProgramIo<'a> {
-    /// The arm (commands take effect after its command delay).
-    pub arm: &'a mut Arm,
-    /// Geometry: forward kinematics for Cartesian moves and queries.
-    pub model: &'a dyn ArmModel,
-    /// Registers and I/O.
-    pub regs: &'a mut Registers,
-    /// When each input int register was last written by RTDE (ns), for the watchdog.
-    pub int_updated_ns: &'a [Option<u64>; N_REGISTERS],
-    /// Simulated time at the end of this cycle (ns).
-    pub now_ns: u64,
-    /// Speed scaling in effect (the speed slider, 0..1).
-    pub speed_scale: f64,
-}
-
 #[derive(Debug, Clone, PartialEq)]
 enum Target {
     Joints(Joints),
@@ -457,18 +427,6 @@ impl RtdeControlEmu {
             watchdog: None,
             warned: Vec::new(),
         }
-    }
-
-    /// A protective stop or pause took the arm: every motion of the program (main loop and threads) is abandoned,
-    /// so a resumed program waits for the next command instead of continuing an old one.
-    pub fn abort_motion(&mut self, regs: &mut Registers) {
-        let had_async = self.move_thread.take().is_some() | self.stop_thread.take().is_some();
-        if had_async {
-            self.write_async_progress(regs, -1);
-        }
-        self.blocking = None;
-        self.speed = None;
-        self.servo = None;
     }
 
     /// True when no motion of the program is active (for `isSteady`).
@@ -818,8 +776,32 @@ impl RtdeControlEmu {
         self.out_int(regs, 0, value);
     }
 
-    /// One controller cycle of the program.
-    pub fn cycle(&mut self, io: &mut ProgramIo<'_>) -> Action {
+    /// The program started (see [`super::controller::Controller`]'s `start_program`).
+    pub(crate) fn start(p: RtdeControlParams, _io: &mut ProgramIo<'_>) -> Self {
+        info!(program = %p.name, int_offset = p.int_offset, float_offset = p.float_offset,
+              "ur_rtde control script started");
+        Self::new(p)
+    }
+}
+
+impl Program for RtdeControlEmu {
+    fn kind(&self) -> ProgramKind {
+        ProgramKind::UrRtde
+    }
+
+    /// A protective stop or pause took the arm: every motion of the program (main loop and threads) is abandoned,
+    /// so a resumed program waits for the next command instead of continuing an old one.
+    fn abort_motion(&mut self, regs: &mut Registers) {
+        let had_async = self.move_thread.take().is_some() | self.stop_thread.take().is_some();
+        if had_async {
+            self.write_async_progress(regs, -1);
+        }
+        self.blocking = None;
+        self.speed = None;
+        self.servo = None;
+    }
+
+    fn cycle(&mut self, io: &mut ProgramIo<'_>) -> Action {
         if let Some((period, deadline)) = &mut self.watchdog {
             if let Some(t) = io.int_updated_ns[self.p.int_offset] {
                 *deadline = (*deadline).max(t.saturating_add(*period));
@@ -1040,7 +1022,11 @@ mod tests {
             );
         let p = recognise("rtde_control", &text).unwrap().unwrap();
         assert_eq!((p.int_offset, p.float_offset), (offset, offset));
-        assert!(c.start_ur_rtde_program(p));
+        let name = p.name.clone();
+        assert!(
+            c.start_program(&name, |io| RtdeControlEmu::start(p, io))
+                .is_some()
+        );
         c
     }
 

@@ -13,50 +13,12 @@ use glam::{DQuat, DVec3};
 
 use super::arm::Joints;
 use super::model::{ArmModel, Clearance, Pose};
-use crate::world::truth::{FAR, Placed, TruthError, TruthModel, TruthReport};
+pub use super::model::{TrackedBody, TrueBody, TruthSample};
+use crate::world::truth::{FAR, Placed, TruthError, TruthModel};
 use crate::world::{Iso, Scene, Shape};
 
 /// Gravity (m/s²).
 const G: f64 = 9.81;
-
-/// A rigid body the simulated mocap system tracks.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TrackedBody {
-    /// Mocap rigid body name.
-    pub name: String,
-    /// Pose in the robot base frame.
-    pub pose: Pose,
-}
-
-/// One scene body as it really is at a step.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TrueBody {
-    /// An obstacle (true) or a pushable (false).
-    pub obstacle: bool,
-    /// Index among the scene's obstacles (or pushables).
-    pub index: usize,
-    /// Pose in the robot base frame.
-    pub pose: Iso,
-    /// Velocity, m/s.
-    pub vel: DVec3,
-    /// Smallest signed distance of the robot's true geometry to it, m (≤ 1 m).
-    pub clearance: f64,
-}
-
-/// The truth at one controller step: what the step's contact decision was based on.
-#[derive(Debug, Clone, PartialEq)]
-pub struct TruthSample {
-    /// Simulated time, ns.
-    pub time_ns: u64,
-    /// The truth's evaluation.
-    pub report: TruthReport,
-    /// Every scene body: obstacles, then pushables, in scene order.
-    pub bodies: Vec<TrueBody>,
-    /// Names of the truth's robot parts (index = `report`'s part indices).
-    pub part_names: Arc<[String]>,
-    /// Names of the scene bodies, in `bodies` order.
-    pub body_names: Arc<[String]>,
-}
 
 #[derive(Debug, Clone)]
 struct Ball {
