@@ -174,7 +174,7 @@ pub struct Snapshot {
     /// The truth this cycle's contact decision was based on (scene models only).
     pub truth: Option<super::model::TruthSample>,
     /// The gripper and the parts, when urcem-sim emulates a gripper.
-    pub gripper: Option<super::gripper::GripperTruth>,
+    pub gripper: Option<super::hand_e::GripperTruth>,
 }
 
 /// Configuration of the simulated controller.
@@ -242,7 +242,7 @@ pub struct Controller {
     protective_stops: u64,
     last_stop: Option<(StopCause, u64)>,
     was_stopped: bool,
-    gripper: Option<super::gripper::GripperSim>,
+    gripper: Option<super::hand_e::GripperSim>,
 }
 
 impl std::fmt::Debug for Controller {
@@ -354,15 +354,15 @@ impl Controller {
         }
     }
     /// Mounts a gripper (stepped every cycle from now on, reported in the snapshots).
-    pub fn install_gripper(&mut self, g: super::gripper::GripperSim) {
+    pub fn install_gripper(&mut self, g: super::hand_e::GripperSim) {
         self.gripper = Some(g);
     }
     /// The gripper, if one is mounted.
-    pub fn gripper(&self) -> Option<&super::gripper::GripperSim> {
+    pub fn gripper(&self) -> Option<&super::hand_e::GripperSim> {
         self.gripper.as_ref()
     }
     /// The gripper, for its socket and tests.
-    pub fn gripper_mut(&mut self) -> Option<&mut super::gripper::GripperSim> {
+    pub fn gripper_mut(&mut self) -> Option<&mut super::hand_e::GripperSim> {
         self.gripper.as_mut()
     }
     /// Events since the last call (at most the newest [`MAX_EVENTS`]: see [`Controller::events_dropped`]).

@@ -11,7 +11,7 @@ use tracing::info;
 
 use super::clock::{Pacing, monotonic_ns, sleep_until_ns};
 use super::controller::{Controller, Snapshot};
-use super::faults::Faults;
+use super::fault_state::Faults;
 
 /// Controller cycles kept for late writers (128 ms at 500 Hz).
 pub(crate) const RECENT: usize = 64;
