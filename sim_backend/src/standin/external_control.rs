@@ -22,9 +22,9 @@
 //!   friction commands are accepted and logged as not simulated; `END_TOOL_CONTACT` answers CANCELED (1) on the same
 //!   socket, as the script does when no contact was found (the stand-in never detects tool contact).
 //!
-//! The program logic is a pure per-cycle state machine ([`ExternalControlEmu::cycle`], driven by the controller's
-//! tick); [`spawn_link`] owns the sockets and moves messages between them and the program. The link refuses to
-//! connect outside 127.0.0.0/8 unless urcem-sim itself binds a non-loopback address.
+//! The program logic is a pure per-cycle state machine ([`ExternalControlEmu`]'s [`Program::cycle`], driven by the
+//! controller's tick); [`spawn_link`] owns the sockets and moves messages between them and the program. The link
+//! refuses to connect outside 127.0.0.0/8 unless urcem-sim itself binds a non-loopback address.
 
 // Joint loops index several parallel arrays at once; an index is clearer than zipped iterators.
 #![allow(clippy::needless_range_loop)]

@@ -4,6 +4,8 @@
 //! - [`clock`]: the controller tick, CLOCK_MONOTONIC and the absolute-deadline timer.
 //! - [`faults`]: robot-side fault injection for tests (`urcem-sim --fault-port`).
 //! - [`gripper`]: the Robotiq Hand-E behind the URCap's gripper socket (63352) and the parts it picks.
+//! - [`program`]: the interface between the controller and the programs it runs (urcem's control program, ur_rtde's
+//!   control script, `external_control`); [`script`] picks which program an uploaded text is.
 
 pub mod arm;
 pub mod clock;

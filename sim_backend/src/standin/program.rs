@@ -163,9 +163,9 @@ pub struct ProgramIo<'a> {
 
 /// A program the simulated controller runs: one `sync()` of it per controller cycle.
 ///
-/// `cycle` runs in the controller's real-time tick: it must not allocate, block or do I/O (a program's network side,
-/// if it has one, runs in its own threads and reaches the program through [`super::controller::Controller`]'s
-/// `program_mut`).
+/// `cycle` runs in the controller's real-time tick, under the controller lock: it never blocks or does I/O, and its
+/// steady path does not allocate (a program's network side, if it has one, runs in threads of its own and reaches the
+/// program through [`super::controller::Controller`]'s `program_mut`).
 pub trait Program: Any + Send + Debug {
     /// Which program this is.
     fn kind(&self) -> ProgramKind;
