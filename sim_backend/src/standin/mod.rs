@@ -35,3 +35,115 @@ pub mod truthpub;
 pub(crate) mod ur_rtde;
 pub(crate) mod urcem_control;
 pub mod worldmodel;
+
+#[cfg(test)]
+mod tests {
+    use std::collections::{BTreeMap, BTreeSet};
+
+    /// The stand-in's files each file's code names (`super::x` or `crate::standin::x`, outside comments and its
+    /// test module).
+    fn import_graph() -> BTreeMap<String, BTreeSet<String>> {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("src/standin");
+        let mut files = BTreeMap::new();
+        for e in std::fs::read_dir(&dir).expect("src/standin") {
+            let path = e.expect("dir entry").path();
+            let Some(stem) = path.file_stem().and_then(|s| s.to_str()) else {
+                continue;
+            };
+            if path.extension().is_some_and(|x| x == "rs") && stem != "mod" {
+                files.insert(
+                    stem.to_string(),
+                    std::fs::read_to_string(&path).expect("source"),
+                );
+            }
+        }
+        let names: BTreeSet<String> = files.keys().cloned().collect();
+        let mut graph = BTreeMap::new();
+        for (name, text) in &files {
+            let code = text.split("#[cfg(test)]\nmod tests").next().unwrap_or("");
+            let mut deps = BTreeSet::new();
+            for line in code.lines() {
+                let line = line.split("//").next().unwrap_or("");
+                for prefix in ["super::", "crate::standin::"] {
+                    for (i, _) in line.match_indices(prefix) {
+                        let rest = &line[i + prefix.len()..];
+                        let group = match rest.strip_prefix('{') {
+                            Some(g) => g.split('}').next().unwrap_or(""),
+                            None => rest,
+                        };
+                        for item in group.split(',') {
+                            let m: String = item
+                                .trim()
+                                .chars()
+                                .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                                .collect();
+                            if names.contains(&m) && m != *name {
+                                deps.insert(m);
+                            }
+                        }
+                    }
+                }
+            }
+            graph.insert(name.clone(), deps);
+        }
+        graph
+    }
+
+    #[test]
+    fn no_two_files_of_the_stand_in_import_each_other_in_a_circle() {
+        let graph = import_graph();
+        assert!(graph.len() > 10, "read the stand-in's files: {graph:?}");
+        assert!(
+            graph["controller"].contains("program") && graph["script"].contains("ur_rtde"),
+            "the graph sees imports: {graph:?}"
+        );
+        // Depth-first search; a file met again while still on the path closes a circle.
+        fn visit<'a>(
+            g: &'a BTreeMap<String, BTreeSet<String>>,
+            at: &'a str,
+            path: &mut Vec<&'a str>,
+            done: &mut BTreeSet<&'a str>,
+        ) -> Option<Vec<String>> {
+            if let Some(k) = path.iter().position(|p| *p == at) {
+                let mut circle: Vec<String> = path[k..].iter().map(|s| s.to_string()).collect();
+                circle.push(at.to_string());
+                return Some(circle);
+            }
+            if !done.insert(at) {
+                return None;
+            }
+            path.push(at);
+            for next in &g[at] {
+                if let Some(c) = visit(g, next, path, done) {
+                    return Some(c);
+                }
+            }
+            path.pop();
+            None
+        }
+        let mut done = BTreeSet::new();
+        for start in graph.keys() {
+            if let Some(circle) = visit(&graph, start, &mut Vec::new(), &mut done) {
+                panic!(
+                    "files import each other in a circle: {}",
+                    circle.join(" -> ")
+                );
+            }
+        }
+        // The programs depend on the interface, never on the controller that runs them.
+        for program in ["ur_rtde", "external_control", "urcem_control"] {
+            assert!(
+                graph[program].contains("program") && !graph[program].contains("controller"),
+                "{program}: {:?}",
+                graph[program]
+            );
+        }
+        assert!(
+            !["ur_rtde", "external_control", "urcem_control", "script"]
+                .iter()
+                .any(|p| graph["controller"].contains(*p)),
+            "the controller names a program: {:?}",
+            graph["controller"]
+        );
+    }
+}
