@@ -33,7 +33,7 @@ enum Command {
     Episode(episode::Args),
     /// Plan offline for a scene and write the trajectory, a plot and a summary.
     Plan(plan::Args),
-    /// Benchmarks: ipc, planner, servo, reaction, mocap, episode, faults.
+    /// Benchmarks: ipc, planner, servo, reaction, mocap, episode, compare, faults, precision, task, load.
     Bench(bench::Args),
     /// Record every urcem topic into an MCAP file.
     Record(record::Args),
